@@ -1,0 +1,1 @@
+"""Command-line front end of isur: thin commands over the stage libraries."""

@@ -1,0 +1,175 @@
+"""Shared plumbing for commands: errors to exit codes, atomic outputs, JSON, progress.
+
+Stage libraries raise exceptions that carry an ``exit_code`` attribute (see
+``cryoplan.errors``); this module is the one place that turns them into one
+line on stderr and an exit status.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import shutil
+import sys
+import tempfile
+import traceback
+from pathlib import Path
+from typing import Any, Iterator
+
+import click
+
+EXIT_OK = 0
+EXIT_INTERNAL = 1
+EXIT_BAD_INPUT = 2
+EXIT_INFEASIBLE = 3
+EXIT_CHECK_FAILED = 4
+EXIT_INTERRUPTED = 130
+
+log = logging.getLogger(__name__)
+
+
+class CommandError(click.ClickException):
+    """A user-facing failure raised by a command itself."""
+
+    def __init__(self, message: str, exit_code: int = EXIT_BAD_INPUT):
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+def run_guarded(group: click.Group, argv: list[str] | None) -> int:
+    """Run a click group; return the exit code. One line per error, no traceback."""
+    verbose = any(a in ("-v", "-vv", "--verbose") for a in (argv if argv is not None else sys.argv[1:]))
+    try:
+        group.main(args=argv, prog_name="isur", standalone_mode=False)
+        return EXIT_OK
+    except click.exceptions.Exit as exc:
+        return exc.exit_code
+    except click.Abort:
+        click.echo("isur: interrupted", err=True)
+        return EXIT_INTERRUPTED
+    except KeyboardInterrupt:
+        click.echo("isur: interrupted", err=True)
+        return EXIT_INTERRUPTED
+    except click.UsageError as exc:
+        click.echo(f"isur: error: {exc.format_message()}", err=True)
+        return EXIT_BAD_INPUT
+    except click.ClickException as exc:
+        click.echo(f"isur: error: {exc.format_message()}", err=True)
+        return exc.exit_code
+    except Exception as exc:  # noqa: BLE001 - the one place errors become exit codes
+        code = getattr(exc, "exit_code", None)
+        if isinstance(code, int):
+            click.echo(f"isur: error: {one_line(str(exc))}", err=True)
+            if verbose:
+                traceback.print_exc()
+            return code
+        click.echo(
+            f"isur: internal error: {type(exc).__name__}: {one_line(str(exc))} (run with -v for the traceback)",
+            err=True,
+        )
+        if verbose:
+            traceback.print_exc()
+        return EXIT_INTERNAL
+
+
+def one_line(text: str) -> str:
+    """Collapse a message onto a single line."""
+    return " ".join(text.split())
+
+
+@contextlib.contextmanager
+def atomic_output_dir(out: Path, force: bool = False) -> Iterator[Path]:
+    """Yield a temporary directory beside ``out``; on success it replaces ``out``.
+
+    ``out`` must not exist or must be an empty directory, unless ``force``; with
+    ``force`` the old directory is removed only after the new one is complete.
+    On any error the temporary directory is deleted and ``out`` is untouched.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise CommandError(f"{out}: exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise CommandError(f"{out}: output directory is not empty (use --force to replace it)")
+    parent = out.parent if str(out.parent) else Path(".")
+    parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=parent))
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if out.exists():
+        backup = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=parent))
+        os.replace(out, backup / "old")
+        os.replace(tmp, out)
+        shutil.rmtree(backup, ignore_errors=True)
+    else:
+        os.replace(tmp, out)
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write a file through a temporary sibling and a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def echo_json(data: Any) -> None:
+    """Print a JSON document on stdout (for ``--json``)."""
+    click.echo(json.dumps(data, indent=2, sort_keys=True, default=_json_default))
+
+
+def _json_default(obj: Any):
+    import numpy as np
+
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def json_option(f):
+    """The ``--json`` flag: print machine-readable results on stdout."""
+    return click.option("--json", "as_json", is_flag=True, help="Print results as JSON on stdout.")(f)
+
+
+def force_option(f):
+    return click.option("--force", is_flag=True, help="Replace an existing, non-empty output directory.")(f)
+
+
+@contextlib.contextmanager
+def progress(description: str, total: float | None = None, enabled: bool = True):
+    """A rich progress bar on stderr; yields ``advance(n=1, description=None)``."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    console = Console(stderr=True)
+    if not enabled or not console.is_terminal:
+        def advance(n: float = 1, description: str | None = None) -> None:
+            if description:
+                log.info(description)
+
+        yield advance
+        return
+    columns = [SpinnerColumn(), TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed:.0f}/{task.total:.0f}"),
+               TimeElapsedColumn(), TimeRemainingColumn()]
+    with Progress(*columns, console=console, transient=True) as bar:
+        task = bar.add_task(description, total=total)
+
+        def advance(n: float = 1, description: str | None = None) -> None:
+            bar.update(task, advance=n, description=description or bar.tasks[0].description)
+
+        yield advance

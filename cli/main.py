@@ -1,0 +1,59 @@
+"""Entry point of the ``isur`` console script."""
+
+from __future__ import annotations
+
+import logging
+import sys
+from importlib import metadata
+
+import click
+
+from cli.common import run_guarded
+from cli.lazy import LazyGroup
+
+# name -> "module:click object"; each command lives in its own module so that
+# importing `isur --help` stays cheap and stages stay independent.
+COMMANDS = {
+    "plan": "cli.plan:plan",
+    "check": "cli.check:check",
+    "datasets": "cli.datasets:datasets",
+    "bioheat": "cli.bioheat:bioheat",
+    "execute": "cli.execute:execute",
+    "batch": "cli.batch:batch",
+    "verify": "cli.verify:verify",
+}
+
+
+def _version() -> str:
+    try:
+        return metadata.version("isur")
+    except metadata.PackageNotFoundError:  # running from a source tree
+        return "0+unknown"
+
+
+@click.group(cls=LazyGroup, lazy_subcommands=COMMANDS, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(_version(), "--version", prog_name="isur")
+@click.option("-v", "--verbose", count=True, help="More log output (-v info, -vv debug; tracebacks on internal errors).")
+@click.pass_context
+def isur(ctx: click.Context, verbose: int) -> None:
+    """isur: plan percutaneous cryoablation and running sutures, check cryo plans
+    with a bioheat simulation, and execute plans on a simulated robot under
+    passivity-based interaction control.
+
+    Lengths in files meant for clinicians are in mm, patient space is RAS
+    (as NIfTI and 3D Slicer). Exit codes: 0 ok, 1 internal error, 2 bad input,
+    3 infeasible plan, 4 a check failed, 130 interrupted.
+    """
+    level = logging.WARNING - 10 * min(verbose, 2)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    ctx.ensure_object(dict)
+    ctx.obj["verbose"] = verbose
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console-script entry: run the group, turning errors into one line and an exit code."""
+    sys.exit(run_guarded(isur, argv))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""cryoplan stage."""

@@ -1,0 +1,1 @@
+"""sutureplan stage."""
