@@ -7,6 +7,7 @@ commands that do not need them.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 
 import click
 
@@ -19,11 +20,17 @@ class LazyGroup(click.Group):
         self.lazy_subcommands = dict(lazy_subcommands or {})
 
     def list_commands(self, ctx):
-        return sorted(set(super().list_commands(ctx)) | set(self.lazy_subcommands))
+        names = set(super().list_commands(ctx))
+        for name, target in self.lazy_subcommands.items():
+            if importlib.util.find_spec(target.split(":")[0]) is not None:
+                names.add(name)
+        return sorted(names)
 
     def get_command(self, ctx, cmd_name):
         if cmd_name in self.lazy_subcommands:
             module_name, attr = self.lazy_subcommands[cmd_name].split(":")
+            if importlib.util.find_spec(module_name) is None:
+                return None  # command registered but not shipped in this build
             module = importlib.import_module(module_name)
             command = getattr(module, attr)
             if not isinstance(command, click.Command):
