@@ -1,0 +1,241 @@
+"""Load the anatomy a case points to: surface meshes in RAS metres, checked.
+
+Mesh files are scaled by their declared unit; NIfTI label maps go through
+marching cubes in voxel space and then through the file's affine (which maps
+voxel indices to RAS mm, whatever the storage order), so surfaces land in
+world coordinates exactly as 3D Slicer shows them.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from cryoplan import constants
+from cryoplan.case import CryoCase, LabelSource, MeshSource
+from cryoplan.errors import CaseError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Structure:
+    """One anatomical structure. ``mesh`` is a watertight surface in RAS metres."""
+
+    name: str
+    role: str  # "target", "organ", "forbidden", "skin"
+    category: str
+    mesh: trimesh.Trimesh = field(repr=False)
+    clearance_m: float = 0.0
+
+    @property
+    def volume_m3(self) -> float:
+        return float(self.mesh.volume)
+
+
+@dataclass(frozen=True)
+class Anatomy:
+    target: Structure
+    skin: Structure
+    organs: tuple[Structure, ...] = ()
+    forbidden: tuple[Structure, ...] = ()
+    target_organ: str | None = None
+
+    @property
+    def structures(self) -> tuple[Structure, ...]:
+        return (self.target, self.skin, *self.organs, *self.forbidden)
+
+    def by_name(self, name: str) -> Structure:
+        for s in self.structures:
+            if s.name == name:
+                return s
+        raise KeyError(name)
+
+
+# ---------------------------------------------------------------------------------------------
+# loaders: plain data out
+
+
+def load_mesh_file(path: Path, unit: str, case_file: Path) -> trimesh.Trimesh:
+    """Read an STL/PLY/OBJ surface and scale it to metres."""
+    if not path.exists():
+        raise CaseError(f"{case_file}: mesh file not found: {path}")
+    try:
+        mesh = trimesh.load(str(path), force="mesh", process=True)
+    except Exception as exc:  # trimesh raises many kinds on a corrupt file
+        raise CaseError(f"{path}: cannot read mesh: {type(exc).__name__}: {exc}") from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise CaseError(f"{path}: mesh is empty (no triangles)")
+    if not np.all(np.isfinite(mesh.vertices)):
+        raise CaseError(f"{path}: mesh has non-finite vertex coordinates")
+    mesh = mesh.copy()
+    mesh.apply_scale(constants.LENGTH_UNITS_M[unit])
+    return mesh
+
+
+@functools.lru_cache(maxsize=8)
+def _read_nifti(path: str) -> tuple[np.ndarray, np.ndarray]:
+    import nibabel as nib
+
+    img = nib.load(path)
+    data = np.asanyarray(img.dataobj)
+    return np.asarray(data), np.asarray(img.affine, dtype=float)
+
+
+def read_label_map(path: Path, case_file: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(labels (i, j, k) int, ras_mm_from_ijk (4, 4)) of a NIfTI label map."""
+    if not path.exists():
+        raise CaseError(f"{case_file}: label map not found: {path}")
+    try:
+        data, affine = _read_nifti(str(path))
+    except Exception as exc:
+        raise CaseError(f"{path}: cannot read NIfTI: {type(exc).__name__}: {exc}") from None
+    if data.ndim != 3:
+        raise CaseError(f"{path}: label map must be 3-D, got shape {data.shape}")
+    if not np.all(np.isfinite(affine)) or abs(np.linalg.det(affine[:3, :3])) < 1e-12:
+        raise CaseError(f"{path}: NIfTI affine is singular or non-finite")
+    return data, affine
+
+
+def mask_to_mesh_ras_m(mask: np.ndarray, ras_mm_from_ijk: np.ndarray) -> trimesh.Trimesh:
+    """Marching cubes of a boolean mask, mapped through the affine to RAS metres.
+
+    The mask is padded by one voxel so the surface closes at the volume border; the
+    result is watertight with outward normals, whatever the affine's handedness.
+    """
+    import mcubes
+
+    padded = np.pad(mask.astype(np.float32), 1)
+    # light smoothing of the indicator avoids staircase normals without moving the 0.5 level far
+    verts, faces = mcubes.marching_cubes(padded, 0.5)
+    verts = verts - 1.0  # undo the pad: back to voxel indices of the original volume
+    ras_mm = verts @ ras_mm_from_ijk[:3, :3].T + ras_mm_from_ijk[:3, 3]
+    mesh = trimesh.Trimesh(ras_mm * constants.MM, faces.astype(np.int64), process=True)
+    mesh.merge_vertices()
+    if mesh.volume < 0:
+        mesh.invert()
+    return mesh
+
+
+def label_to_mesh(src: LabelSource, path: Path, case_file: Path) -> trimesh.Trimesh:
+    data, affine = read_label_map(path, case_file)
+    mask = data == src.label
+    if not mask.any():
+        raise CaseError(f"{path}: label {src.label} is absent from the label map")
+    return mask_to_mesh_ras_m(mask, affine)
+
+
+def _load_source(case: CryoCase, src: MeshSource | LabelSource, what: str) -> trimesh.Trimesh:
+    path = case.resolve(src.path)
+    if isinstance(src, MeshSource):
+        return load_mesh_file(path, src.unit, case.case_file)
+    return label_to_mesh(src, path, case.case_file)
+
+
+# ---------------------------------------------------------------------------------------------
+# checks
+
+
+def _check_volume_mesh(mesh: trimesh.Trimesh, where: str, repair: bool) -> trimesh.Trimesh:
+    if not mesh.is_watertight:
+        if not repair:
+            raise CaseError(f"{where}: mesh is not watertight, so its volume is undefined (re-run with --repair to try fixing holes)")
+        mesh = mesh.copy()
+        trimesh.repair.fill_holes(mesh)
+        trimesh.repair.fix_normals(mesh)
+        if not mesh.is_watertight:
+            raise CaseError(f"{where}: mesh is not watertight and --repair could not close it")
+        log.warning("%s: repaired holes in mesh", where)
+    if mesh.volume < 0:
+        mesh = mesh.copy()
+        mesh.invert()
+    return mesh
+
+
+def _check_extent(mesh: trimesh.Trimesh, where: str, unit: str, bounds_m: tuple[float, float]) -> None:
+    extent = float(np.max(mesh.extents))
+    lo, hi = bounds_m
+    if not (lo <= extent <= hi):
+        raise CaseError(
+            f"{where}: implausible size {extent * 1e3:.3g} mm for the declared unit {unit!r} "
+            f"(expected {lo * 1e3:g} to {hi * 1e3:g} mm)"
+        )
+
+
+def _unit(src: MeshSource | LabelSource) -> str:
+    return src.unit if isinstance(src, MeshSource) else "mm (NIfTI affine)"
+
+
+def _where(case: CryoCase, key: str, src) -> str:
+    return f"{case.resolve(src.path)} ({key})"
+
+
+def load_anatomy(case: CryoCase, repair: bool = False) -> Anatomy:
+    """Load every structure of ``case`` and check the geometry; raises CaseError with one line."""
+    t_src = case.target.source
+    target_mesh = _load_source(case, t_src, "target")
+    where = _where(case, "target", t_src)
+    target_mesh = _check_volume_mesh(target_mesh, where, repair)
+    _check_extent(target_mesh, where, _unit(t_src), constants.TUMOR_EXTENT_M)
+    target = Structure(case.target.name, "target", "tumor", target_mesh)
+
+    s_src = case.skin.source
+    skin_mesh = _check_volume_mesh(_load_source(case, s_src, "skin"), _where(case, "skin", s_src), repair)
+    _check_extent(skin_mesh, _where(case, "skin", s_src), _unit(s_src), constants.BODY_EXTENT_M)
+    skin = Structure(case.skin.name, "skin", "skin", skin_mesh)
+
+    organs, forbidden = [], []
+    for i, spec in enumerate(case.anatomy):
+        src = spec.source
+        w = _where(case, f"anatomy[{i}] {spec.name}", src)
+        mesh = _check_volume_mesh(_load_source(case, src, spec.name), w, repair)
+        _check_extent(mesh, w, _unit(src), (constants.TUMOR_EXTENT_M[0], constants.BODY_EXTENT_M[1]))
+        s = Structure(spec.name, spec.role, spec.category, mesh, spec.clearance_mm * constants.MM)
+        (organs if spec.role == "organ" else forbidden).append(s)
+
+    anatomy = Anatomy(target, skin, tuple(organs), tuple(forbidden), case.target.organ)
+    check_geometry(case, anatomy)
+    return anatomy
+
+
+def check_geometry(case: CryoCase, anatomy: Anatomy) -> None:
+    """Cross-structure checks: tumour in its organ and in the body, grid on the skin."""
+    target = anatomy.target.mesh
+    samples = _surface_samples(target, 400)
+    inside_body = anatomy.skin.mesh.contains(samples)
+    if inside_body.mean() < 1.0:
+        raise CaseError(f"{case.case_file}: tumour {anatomy.target.name!r} is not inside the body surface {anatomy.skin.name!r}")
+    if anatomy.target_organ is not None:
+        organ = anatomy.by_name(anatomy.target_organ).mesh
+        inside = organ.contains(samples)
+        if not inside.all():
+            # points just outside count as in the organ (exophytic tumours, segmentation blur)
+            _, dist, _ = trimesh.proximity.closest_point(organ, samples[~inside])
+            inside[~inside] = dist <= constants.CONTAINMENT_TOL_M
+        frac = float(inside.mean())
+        if frac < constants.CONTAINMENT_FRACTION:
+            raise CaseError(
+                f"{case.case_file}: tumour {anatomy.target.name!r} lies outside its organ {anatomy.target_organ!r} "
+                f"({100 * (1 - frac):.0f}% of its surface is more than {constants.CONTAINMENT_TOL_M * 1e3:g} mm outside)"
+            )
+    holes = case.insertion_grid.holes_ras_m().reshape(-1, 3)
+    _, dist, _ = trimesh.proximity.closest_point(anatomy.skin.mesh, holes)
+    worst = float(dist.max())
+    if worst > constants.GRID_ON_SKIN_TOL_M:
+        raise CaseError(
+            f"{case.case_file}: insertion_grid is not on the skin: a hole lies {worst * 1e3:.1f} mm from the "
+            f"skin surface (tolerance {constants.GRID_ON_SKIN_TOL_M * 1e3:g} mm)"
+        )
+
+
+def _surface_samples(mesh: trimesh.Trimesh, n: int) -> np.ndarray:
+    """Deterministic points just inside the surface (an even stride through the vertices,
+    moved inward along the vertex normal so inside tests are not decided on the boundary)."""
+    idx = np.linspace(0, len(mesh.vertices) - 1, min(n, len(mesh.vertices))).astype(int)
+    v = np.asarray(mesh.vertices)[idx]
+    return v - constants.SURFACE_INSET_M * np.asarray(mesh.vertex_normals)[idx]

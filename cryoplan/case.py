@@ -1,0 +1,341 @@
+"""The cryoablation case file (``case.yaml``): a strict, versioned pydantic model.
+
+Lengths in the file are millimetres (``_mm`` keys), points are in patient RAS.
+Mesh files declare their own length unit; NIfTI label maps carry their affine.
+Loading a case checks the file itself (unknown keys, types, cross-field rules);
+``cryoplan.anatomy.load_anatomy`` then checks the geometry it points to.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
+
+from cryoplan import constants
+from cryoplan.errors import CaseError
+from cryoplan.version import git_describe, isur_version
+
+CASE_SCHEMA_VERSION = 1
+CASE_FILE_NAME = "case.yaml"
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Name = Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9_\-]*$", max_length=64)]
+Category = Literal[
+    "tumor", "kidney", "liver", "spleen", "colon", "bowel", "pancreas", "bone", "vessel", "muscle", "skin", "body", "other"
+]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Generator(Strict):
+    """Who wrote a file: the isur version and the source tree's git describe."""
+
+    name: str = "isur"
+    version: str
+    git: str | None = None
+
+
+def generator_stamp() -> Generator:
+    return Generator(version=isur_version(), git=git_describe())
+
+
+class MeshSource(Strict):
+    """A surface mesh file (STL, PLY or OBJ) relative to the case folder."""
+
+    path: str
+    unit: Literal["mm", "cm", "m"] = "mm"
+
+    @field_validator("path")
+    @classmethod
+    def _mesh_suffix(cls, v: str) -> str:
+        if Path(v).suffix.lower() not in (".stl", ".ply", ".obj"):
+            raise ValueError(f"mesh file must be .stl, .ply or .obj, got {v!r}")
+        return v
+
+
+class LabelSource(Strict):
+    """One label of a NIfTI label map (``.nii`` or ``.nii.gz``), turned into a surface by marching cubes."""
+
+    path: str
+    label: int = Field(ge=1)
+
+    @field_validator("path")
+    @classmethod
+    def _nifti_suffix(cls, v: str) -> str:
+        if not (v.endswith(".nii") or v.endswith(".nii.gz")):
+            raise ValueError(f"label map must be .nii or .nii.gz, got {v!r}")
+        return v
+
+
+class _Sourced(Strict):
+    mesh: MeshSource | None = None
+    label_map: LabelSource | None = None
+
+    @model_validator(mode="after")
+    def _one_source(self):
+        if (self.mesh is None) == (self.label_map is None):
+            raise ValueError("give exactly one of 'mesh' or 'label_map'")
+        return self
+
+    @property
+    def source(self) -> MeshSource | LabelSource:
+        return self.mesh if self.mesh is not None else self.label_map
+
+
+class TargetSpec(_Sourced):
+    """The tumour to ablate."""
+
+    name: Name = "tumor"
+    category: Literal["tumor"] = "tumor"
+    organ: Name | None = Field(None, description="Name of the organ structure the tumour belongs to.")
+
+
+class SkinSpec(_Sourced):
+    """The body surface: a closed surface whose inside is the patient (or phantom) body."""
+
+    name: Name = "skin"
+    category: Literal["skin"] = "skin"
+
+
+class StructureSpec(_Sourced):
+    """Other anatomy: an organ whose healthy tissue is spared, or a forbidden structure."""
+
+    name: Name
+    role: Literal["organ", "forbidden"]
+    category: Category
+    clearance_mm: float = Field(0.0, ge=0.0, le=50.0, description="Minimum needle distance (forbidden structures).")
+
+    @model_validator(mode="after")
+    def _clearance_for_forbidden(self):
+        if self.role == "organ" and self.clearance_mm != 0.0:
+            raise ValueError(f"{self.name}: clearance_mm applies to forbidden structures only")
+        return self
+
+
+class InsertionGrid(Strict):
+    """The adhesive insertion grid on the skin: holes at origin + i*s*u + j*s*v."""
+
+    origin_ras_mm: Vec3
+    axis_u_ras: Vec3
+    axis_v_ras: Vec3
+    hole_spacing_mm: float = Field(gt=0.0, le=50.0)
+    n_u: int = Field(ge=1, le=200)
+    n_v: int = Field(ge=1, le=200)
+    forbidden_holes: list[Annotated[list[int], Field(min_length=2, max_length=2)]] = Field(
+        default_factory=list, description="Holes [i, j] that must not be used (forbidden insertion areas)."
+    )
+
+    @model_validator(mode="after")
+    def _axes(self):
+        u, v = np.asarray(self.axis_u_ras), np.asarray(self.axis_v_ras)
+        for name, a in (("axis_u_ras", u), ("axis_v_ras", v)):
+            if not np.all(np.isfinite(a)) or abs(np.linalg.norm(a) - 1.0) > constants.ORTHOGONALITY_TOL:
+                raise ValueError(f"{name} must be a finite unit vector, got {a.tolist()}")
+        if abs(float(u @ v)) > constants.ORTHOGONALITY_TOL:
+            raise ValueError("axis_u_ras and axis_v_ras must be orthogonal")
+        if not all(math.isfinite(x) for x in self.origin_ras_mm):
+            raise ValueError("origin_ras_mm must be finite")
+        for i, j in self.forbidden_holes:
+            if not (0 <= i < self.n_u and 0 <= j < self.n_v):
+                raise ValueError(f"forbidden hole [{i}, {j}] is outside the {self.n_u} x {self.n_v} grid")
+        return self
+
+    def holes_ras_m(self) -> np.ndarray:
+        """(n_u, n_v, 3) float: hole centres in RAS metres."""
+        s = self.hole_spacing_mm * constants.MM
+        i, j = np.meshgrid(np.arange(self.n_u), np.arange(self.n_v), indexing="ij")
+        o = np.asarray(self.origin_ras_mm) * constants.MM
+        return o + s * (i[..., None] * np.asarray(self.axis_u_ras) + j[..., None] * np.asarray(self.axis_v_ras))
+
+    def normal_ras(self) -> np.ndarray:
+        """Unit normal u x v of the grid plane."""
+        n = np.cross(self.axis_u_ras, self.axis_v_ras)
+        return n / np.linalg.norm(n)
+
+
+class IceballModel(Strict):
+    """The lethal-isotherm iceball of one probe: an ellipsoid of revolution about the needle."""
+
+    diameter_mm: float = Field(27.0, gt=0.0, le=100.0, description="Transverse diameter (thesis: 27 mm, IceRod).")
+    length_mm: float = Field(50.0, gt=0.0, le=150.0, description="Length along the needle (thesis: 50 mm, IceRod).")
+    center_offset_from_tip_mm: float = Field(
+        17.0, ge=0.0, le=100.0,
+        description="Distance from the tip back along the needle to the ellipsoid centre (unconfirmed default: "
+        "ice extends about 8 mm beyond an IceRod tip).",
+    )
+    isotherm_c: float = Field(-20.0, le=0.0, description="Isotherm the ellipsoid stands for (thesis: -20 C).")
+
+
+class Cryoprobe(Strict):
+    name: str = "IceRod"
+    needle_length_mm: float = Field(175.0, gt=10.0, le=400.0)
+    needle_diameter_mm: float = Field(1.5, gt=0.1, le=5.0)
+    active_length_mm: float = Field(30.0, gt=0.0, le=100.0, description="Freezing segment back from the tip.")
+    iceball: IceballModel = IceballModel()
+
+    @model_validator(mode="after")
+    def _fits(self):
+        if self.active_length_mm >= self.needle_length_mm:
+            raise ValueError("active_length_mm must be shorter than needle_length_mm")
+        return self
+
+
+class Constraints(Strict):
+    max_inter_needle_angle_deg: float = Field(20.0, ge=0.0, le=90.0)
+    healthy_shell_mm: float = Field(10.0, ge=0.0, le=50.0, description="No healthy damage beyond this shell.")
+    min_needle_separation_mm: float = Field(5.0, ge=0.0, le=50.0, description="Minimum distance between needle shafts.")
+    target_margin_mm: float = Field(0.0, ge=0.0, le=20.0, description="Lethal isotherm must cover tumour + margin.")
+    max_probes: int = Field(8, ge=1, le=25)
+
+
+def _identity() -> list[list[float]]:
+    return np.eye(4).tolist()
+
+
+class Registration(Strict):
+    """Rigid transforms (metres) from patient RAS to the robot base, and from flange to needle tip."""
+
+    robot_from_patient: list[Annotated[list[float], Field(min_length=4, max_length=4)]] = Field(default_factory=_identity)
+    tip_from_flange: list[Annotated[list[float], Field(min_length=4, max_length=4)]] = Field(default_factory=_identity)
+
+    @field_validator("robot_from_patient", "tip_from_flange")
+    @classmethod
+    def _rigid(cls, m):
+        a = np.asarray(m, dtype=float)
+        if a.shape != (4, 4) or not np.all(np.isfinite(a)):
+            raise ValueError("must be a finite 4x4 matrix")
+        r = a[:3, :3]
+        if (np.abs(r.T @ r - np.eye(3)).max() > constants.ROTATION_TOL * 1e3
+                or abs(np.linalg.det(r) - 1) > constants.ROTATION_TOL * 1e3 or np.any(a[3] != [0, 0, 0, 1])):
+            raise ValueError("must be a rigid transform (rotation part orthonormal, det +1, last row 0 0 0 1)")
+        return m
+
+
+class CryoCase(Strict):
+    """A percutaneous cryoablation case."""
+
+    schema_version: Literal[1] = CASE_SCHEMA_VERSION
+    kind: Literal["cryo"] = "cryo"
+    case_id: Name
+    description: str = ""
+    generator: Generator | None = None
+    target: TargetSpec
+    skin: SkinSpec
+    anatomy: list[StructureSpec] = Field(default_factory=list)
+    insertion_grid: InsertionGrid
+    cryoprobe: Cryoprobe = Cryoprobe()
+    constraints: Constraints = Constraints()
+    registration: Registration = Registration()
+
+    _case_dir: Path | None = PrivateAttr(default=None)
+    _case_file: Path | None = PrivateAttr(default=None)
+
+    @model_validator(mode="after")
+    def _names(self):
+        names = [self.target.name, self.skin.name, *(s.name for s in self.anatomy)]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"structure names must be unique, repeated: {', '.join(dup)}")
+        organs = {s.name for s in self.anatomy if s.role == "organ"}
+        if self.target.organ is not None and self.target.organ not in organs:
+            raise ValueError(f"target.organ {self.target.organ!r} is not an organ in 'anatomy' (organs: {sorted(organs)})")
+        return self
+
+    @property
+    def case_dir(self) -> Path:
+        if self._case_dir is None:
+            raise RuntimeError("case was not loaded from a file")
+        return self._case_dir
+
+    @property
+    def case_file(self) -> Path:
+        return self._case_file if self._case_file is not None else self.case_dir / CASE_FILE_NAME
+
+    def resolve(self, relpath: str) -> Path:
+        """Absolute path of a file named in the case; refuses paths escaping the case folder."""
+        base = self.case_dir.resolve()
+        p = (base / relpath).resolve()
+        if Path(relpath).is_absolute() or (p != base and base not in p.parents):
+            raise CaseError(f"{self.case_file}: path {relpath!r} escapes the case folder")
+        return p
+
+
+def _format_validation_error(path: Path, exc: ValidationError) -> str:
+    err = exc.errors()[0]
+    loc = ".".join(str(x) for x in err["loc"]) or "(top level)"
+    msg = err["msg"]
+    if err["type"] == "extra_forbidden":
+        msg = "unknown key"
+    elif err["type"] == "missing":
+        msg = "required key missing"
+    more = f" (+{len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
+    return f"{path}: {loc}: {msg}{more}"
+
+
+def case_from_dict(data: dict, case_file: Path) -> CryoCase:
+    """Validate a parsed case document; errors name the file and the key."""
+    if not isinstance(data, dict):
+        raise CaseError(f"{case_file}: expected a mapping at top level, got {type(data).__name__}")
+    version = data.get("schema_version", CASE_SCHEMA_VERSION)
+    if version != CASE_SCHEMA_VERSION:
+        raise CaseError(f"{case_file}: schema_version {version!r} is not supported (this isur reads {CASE_SCHEMA_VERSION})")
+    kind = data.get("kind", "cryo")
+    if kind != "cryo":
+        raise CaseError(f"{case_file}: kind {kind!r} is not a cryoablation case (expected 'cryo')")
+    try:
+        case = CryoCase.model_validate(data)
+    except ValidationError as exc:
+        raise CaseError(_format_validation_error(case_file, exc)) from None
+    case._case_dir = case_file.parent
+    case._case_file = case_file
+    return case
+
+
+def read_yaml(path: Path, error=CaseError) -> dict:
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise error(f"{path}: file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f"{path}: cannot read: {exc}") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise error(f"{path}: not valid YAML{where}: {getattr(exc, 'problem', exc)}") from None
+
+
+def case_path(path: str | Path) -> Path:
+    """The case.yaml for a case folder or file argument."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / CASE_FILE_NAME
+    return p
+
+
+def load_case(path: str | Path) -> CryoCase:
+    """Load and validate ``case.yaml`` (give the file or its folder)."""
+    p = case_path(path)
+    if not p.exists():
+        raise CaseError(f"{p}: case file not found")
+    return case_from_dict(read_yaml(p), p)
+
+
+def dump_case(case: CryoCase) -> str:
+    """Canonical YAML text of a case."""
+    return yaml.safe_dump(case.model_dump(mode="json", exclude_none=True), sort_keys=False)
+
+
+def case_json_schema() -> dict:
+    schema = CryoCase.model_json_schema()
+    schema["$id"] = "https://isur.dev/schemas/cryo_case.schema.json"
+    schema["title"] = "isur cryoablation case (case.yaml)"
+    return schema

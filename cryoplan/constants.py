@@ -1,0 +1,49 @@
+"""Every tolerance and physical bound of the cryo stage, each with its reason."""
+
+from __future__ import annotations
+
+MM = 1e-3
+"""Metres per millimetre."""
+
+LENGTH_UNITS_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
+"""Declared mesh length units and their size in metres."""
+
+UNIT_VECTOR_TOL = 1e-6
+"""|norm - 1| allowed for direction vectors written to files (six decimals survive JSON round trips)."""
+
+TUMOR_EXTENT_M = (2e-3, 0.15)
+"""Plausible tumour bounding-box extent: under 2 mm is below CT resolution, above 15 cm is not a
+renal mass a percutaneous probe treats; outside this range the declared unit is almost surely wrong."""
+
+BODY_EXTENT_M = (0.05, 1.5)
+"""Plausible extent of any anatomical structure or the body (a 5 cm phantom box up to an adult torso)."""
+
+CONTAINMENT_FRACTION = 0.95
+"""Fraction of tumour surface samples that must lie inside its organ (or within the organ's
+surface tolerance): exophytic renal tumours protrude, so full containment is not required."""
+
+CONTAINMENT_TOL_M = 5e-3
+"""Distance outside the organ surface still counted as 'in the organ' (segmentation blur, exophytic growth)."""
+
+GRID_ON_SKIN_TOL_M = 5e-3
+"""Maximum distance from an insertion-grid hole to the skin surface: the adhesive grid lies on the skin,
+5 mm allows the grid's own thickness and surface curvature between holes."""
+
+GRID_HOLE_TOL_M = 0.5e-3
+"""Distance from a needle's skin entry to its grid hole below which the entry counts as through the hole
+(grid holes are about 2 mm wide for 1.5-2.4 mm probes)."""
+
+ORTHOGONALITY_TOL = 1e-3
+"""|u . v| allowed between the two in-plane grid axes (unit vectors)."""
+
+ROTATION_TOL = 1e-6
+"""|R^T R - I| and |det R - 1| allowed for registration rotations."""
+
+VOXEL_SPACING_M = 0.5e-3
+"""Default voxel spacing of the verifier's coverage check (the issue asks for 0.5 mm or finer)."""
+
+COVERAGE_TOL = 1e-9
+"""Coverage counts as complete when 1 - coverage is below this (exact voxel counts, float noise only)."""
+
+SURFACE_INSET_M = 0.1e-3
+"""Inward shift of surface samples before inside tests (0.1 mm, far below any voxel size used)."""
