@@ -1,0 +1,645 @@
+"""Switch from autonomous to teleoperated mode with pose-offset compensation (thesis ch. 2.4).
+
+Three master-slave couplings, switched on at ``t_switch_s`` with the master offset by ``L``
+from the slave:
+
+``two-layer``
+    Transparency layer: the desired forces (2.49) with a rest length ``l(t)`` decaying from
+    ``L`` to 0 and the slave weight ``alpha = alpha1(e) alpha2(lambda)`` of (2.50)-(2.52),
+    raised cosines (4.3)-(4.4), held at 1 once reached. Passivity layer: master and slave
+    energy tanks (2.53) implement the desired forces through the power-preserving
+    interconnection (2.54); energy requests and transfers (2.55)-(2.57) with
+    ``epsilon < T_req < T_ava < T_max``; damping injection as a last resort.
+``pd``
+    The plain PD coupling (2.47) switched on with the offset: an abrupt force ``K |L|``.
+``rest-length``
+    The constant rest length (2.48): no abrupt force, but the offset stays.
+
+The dynamics are pure NumPy point masses at 1 kHz (the master of :mod:`execute.master`, the
+slave as its admittance model: the stiff robot follows ``x = x_ref``, so the slave side is the
+admittance's mass-damper). The STYLE's JAX-scan rule does not fit here: the passivity layer
+is a chain of per-step branches on a 3-vector state, and a plain loop of 20 000 steps runs
+in about a second; we keep the simpler thing.
+
+Discrete passivity is exact, not approximate: each passivity layer computes the next velocity
+of its robot for a candidate force (the step is linear in the force), charges its tank with
+exactly the work that force will do over the step, and refuses (applies zero force) when the
+tank would fall below epsilon. The storage ``H_m + H_s + T_m + T_s`` (2.58) then satisfies
+Proposition 2's inequality (2.62) step by step, up to float rounding; every run logs it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from execute import master as mst
+
+log = logging.getLogger(__name__)
+
+COUPLINGS = ("two-layer", "pd", "rest-length")
+RAISED_COSINE_FORMS = ("normalised", "thesis")
+
+# Tolerances, each with its reason.
+# Per-step passivity residual allowed for float rounding on energies of order 10 J.
+BALANCE_TOL_J = 1e-9
+# "within 0.01 m": the thesis' alignment distance (ch. 4.3.3), also e2 and lambda2.
+ALIGNED_DISTANCE_M = 0.01
+# Rows per second in the MCAP logs (the loop runs at 1 kHz; 100 Hz is plenty to plot).
+LOG_RATE_HZ = 100
+
+# Components reconfigured by the supervisor at the switch (thesis Figs. 3.7-3.8, ch. 4.3.2).
+COMPONENTS_STOPPED = ("motion_planner", "trajectory_generator")
+COMPONENTS_STARTED = {
+    "two-layer": ("transparency_layer_master", "transparency_layer_slave",
+                  "passivity_layer_master", "passivity_layer_slave", "haptic_interface_bridge"),
+    "pd": ("pd_coupling", "haptic_interface_bridge"),
+    "rest-length": ("rest_length_coupling", "haptic_interface_bridge"),
+}
+
+
+class TeleopError(ValueError):
+    """Bad teleoperation parameters (exit code 2)."""
+
+    exit_code = 2
+
+
+@dataclass(frozen=True)
+class TankThresholds:
+    """epsilon < T_req < T_ava < T_max, in J (thesis ch. 4.3.3 values by default)."""
+
+    max_j: float = 20.0
+    available_j: float = 10.0
+    request_j: float = 5.0
+    epsilon_j: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (0 < self.epsilon_j < self.request_j < self.available_j < self.max_j):
+            raise TeleopError(f"tank thresholds must satisfy 0 < epsilon < T_req < T_ava < T_max, got {self}")
+
+
+@dataclass(frozen=True)
+class TissueParams:
+    """The slave's environment: a needle inserted along ``axis`` below a skin plane.
+
+    Inside the tissue: viscous friction along the needle and a lateral spring-damper about
+    the entry point (the tissue resists sideways motion of an inserted needle).
+    """
+
+    depth_at_switch_m: float = 0.03
+    axis: tuple[float, float, float] = (0.0, 0.0, -1.0)
+    axial_damping_n_s_per_m: float = 30.0
+    lateral_stiffness_n_per_m: float = 300.0
+    lateral_damping_n_s_per_m: float = 5.0
+
+
+@dataclass(frozen=True)
+class TaskParams:
+    """What the operator does once coupled: extract, move to a corrected entry, reinsert."""
+
+    start_delay_s: float = 0.5
+    extract_m: float = 0.04
+    extract_time_s: float = 4.0
+    pause_s: float = 1.0
+    lateral_m: tuple[float, float, float] = (0.01, 0.0, 0.0)
+    lateral_time_s: float = 2.0
+    reinsert_m: float = 0.035
+    reinsert_time_s: float = 4.0
+
+
+# Offsets at the switch from the thesis experiment (ch. 4.3.3; REFERENCES.md).
+THESIS_OFFSET_M = (-0.006, -0.01866, -0.07735)
+# Slave tool position at the switch: the P0 of the WAM setup (REFERENCES.md); any point works.
+THESIS_SLAVE_AT_SWITCH_M = (-0.25, -0.20, 0.05)
+
+
+@dataclass(frozen=True)
+class SwitchParams:
+    """All parameters of a switch experiment; defaults are the thesis ch. 4.3.3 values.
+
+    Values not given by the thesis are design choices, marked (design) below.
+    """
+
+    dt_s: float = 0.001
+    duration_s: float = 20.0
+    t_switch_s: float = 1.0
+    coupling_stiffness_n_per_m: float = 50.0
+    coupling_damping_n_s_per_m: float = 1.1
+    master: mst.PointMass = mst.PHANTOM_OMNI
+    # the slave's admittance model: Lambda_d = 0.5 kg (ch. 4.3.3), R_s = 5 N s/m.
+    slave: mst.PointMass = mst.PointMass(mass_kg=0.5, damping_n_s_per_m=5.0)
+    tank: TankThresholds = TankThresholds()
+    tank_initial_j: float = 10.0  # (design; the thesis does not give it)
+    transfer_rate_w: float = 2.0  # P_bar of (2.56) (design)
+    injection_max_n_s_per_m: float = 10.0  # damping injection ceiling (design)
+    injection_rate_n_s_per_m_per_s: float = 20.0  # how fast it ramps (design)
+    e1_m: float = 0.005
+    e2_m: float = 0.01
+    lambda1_m: float = 0.005
+    lambda2_m: float = 0.01
+    # (4.3)-(4.4) as printed divide by e2 (lambda2), which leaves f(e2) = 1/2 and a jump to 0
+    # at e2; "normalised" divides by e2 - e1 so alpha is continuous, as (2.51) asks ("smooth").
+    raised_cosine: str = "normalised"
+    rest_length_time_s: float = 2.0  # t_c - t_s, duration of the l(t) decay (design)
+    offset_m: tuple[float, float, float] = THESIS_OFFSET_M
+    slave_at_switch_m: tuple[float, float, float] = THESIS_SLAVE_AT_SWITCH_M
+    tissue: TissueParams = TissueParams()
+    task: TaskParams = TaskParams()
+    operator: mst.OperatorParams = mst.OperatorParams()
+
+    def __post_init__(self) -> None:
+        if self.raised_cosine not in RAISED_COSINE_FORMS:
+            raise TeleopError(f"raised_cosine must be one of {RAISED_COSINE_FORMS}, got {self.raised_cosine!r}")
+        if not (0 < self.e1_m < self.e2_m and 0 < self.lambda1_m < self.lambda2_m):
+            raise TeleopError("thresholds must satisfy 0 < e1 < e2 and 0 < lambda1 < lambda2")
+        if not (self.dt_s > 0 and self.duration_s > self.t_switch_s >= 0):
+            raise TeleopError(f"need dt_s > 0 and duration_s > t_switch_s >= 0, got {self.dt_s}, "
+                              f"{self.duration_s}, {self.t_switch_s}")
+        if not (self.tank.epsilon_j < self.tank_initial_j <= self.tank.max_j):
+            raise TeleopError("tank_initial_j must lie in (epsilon, T_max]")
+        if self.coupling_stiffness_n_per_m <= 0 or self.coupling_damping_n_s_per_m < 0:
+            raise TeleopError("coupling gains must be K > 0 and B >= 0")
+
+
+# ---------------------------------------------------------------------------------------
+# Transparency layer
+
+
+def raised_cosine(value: float, lo: float, hi: float, form: str = "normalised") -> float:
+    """alpha_1 / alpha_2 of (2.51)-(2.52): 1 below ``lo``, 0 above ``hi``, f of (4.3) between."""
+    if value <= lo:
+        return 1.0
+    if value >= hi:
+        return 0.0
+    den = (hi - lo) if form == "normalised" else hi
+    return 0.5 * (math.cos(math.pi * (value - lo) / den) + 1.0)
+
+
+def rest_length(p: SwitchParams, t_s: float) -> np.ndarray:
+    """l(t): L at the switch, a raised-cosine decay to 0 over ``rest_length_time_s``."""
+    offset = np.asarray(p.offset_m, float)
+    tau = (t_s - p.t_switch_s) / p.rest_length_time_s
+    if tau <= 0:
+        return offset.copy()
+    if tau >= 1:
+        return np.zeros(3)
+    return offset * 0.5 * (1.0 + math.cos(math.pi * tau))
+
+
+def alpha_weight(p: SwitchParams, e_m: float, lambda_m: float) -> float:
+    """alpha1(e) alpha2(lambda), before the hold of (2.50)."""
+    return (raised_cosine(e_m, p.e1_m, p.e2_m, p.raised_cosine)
+            * raised_cosine(lambda_m, p.lambda1_m, p.lambda2_m, p.raised_cosine))
+
+
+def desired_forces(k: float, b: float, x_m, v_m, x_s, v_s, l, alpha: float) -> tuple[np.ndarray, np.ndarray]:
+    """(2.49): F_md, F_sd. With alpha = 1, l = 0 it is (2.47); with l = L, alpha = 1, (2.48)."""
+    f = k * (x_m - x_s - l) + b * (v_m - v_s)
+    return -f, alpha * f
+
+
+# ---------------------------------------------------------------------------------------
+# Task, operator goals and environment
+
+
+def _smooth(u: float) -> float:
+    u = min(max(u, 0.0), 1.0)
+    return 0.5 - 0.5 * math.cos(math.pi * u)
+
+
+def slave_goal(p: SwitchParams, x_s0: np.ndarray, t_task_start_s: float | None, t_s: float) -> np.ndarray | None:
+    """Where the operator wants the slave tool at time t (None before the task starts)."""
+    if t_task_start_s is None or t_s < t_task_start_s:
+        return None
+    tk = p.task
+    axis = np.asarray(p.tissue.axis, float)
+    axis = axis / np.linalg.norm(axis)
+    tau = t_s - t_task_start_s
+    g = x_s0 - tk.extract_m * axis * _smooth(tau / tk.extract_time_s)
+    tau -= tk.extract_time_s + tk.pause_s
+    g = g + np.asarray(tk.lateral_m, float) * _smooth(tau / tk.lateral_time_s)
+    tau -= tk.lateral_time_s + tk.pause_s
+    return g + tk.reinsert_m * axis * _smooth(tau / tk.reinsert_time_s)
+
+
+@dataclass
+class _Tissue:
+    skin_point_m: np.ndarray
+    entry_m: np.ndarray | None
+    axis: np.ndarray
+
+
+def _tissue_force(tp: TissueParams, st: _Tissue, x_s: np.ndarray, v_s: np.ndarray) -> np.ndarray:
+    a = st.axis
+    depth = float((x_s - st.skin_point_m) @ a)
+    if depth <= 0:
+        st.entry_m = None
+        return np.zeros(3)
+    if st.entry_m is None:  # a new puncture: the entry point is where the tip crosses the skin
+        st.entry_m = x_s - depth * a
+    rel = x_s - st.entry_m
+    perp = rel - (rel @ a) * a
+    v_ax = (v_s @ a) * a
+    return (-tp.axial_damping_n_s_per_m * v_ax - tp.lateral_stiffness_n_per_m * perp
+            - tp.lateral_damping_n_s_per_m * (v_s - v_ax))
+
+
+# ---------------------------------------------------------------------------------------
+# Passivity layer: one side's tank step
+
+
+def _tank_side(th: TankThresholds, tank_j: float, send_j: float, f_des: np.ndarray, f_ext: np.ndarray,
+               body: mst.PointMass, v: np.ndarray, extra_damping: float, dt: float):
+    """Implement F_id if the tank can pay for it over the step, else apply zero force.
+
+    Returns (applied force, next velocity, work done by the tank, cut-off flag).
+    """
+    v1 = mst.velocity_after(body, v, f_des + f_ext, dt, extra_damping)
+    work = float(f_des @ v1) * dt
+    if work > tank_j - send_j - th.epsilon_j:
+        v1 = mst.velocity_after(body, v, f_ext, dt, extra_damping)
+        return np.zeros(3), v1, 0.0, True
+    return f_des, v1, work, False
+
+
+# ---------------------------------------------------------------------------------------
+# The experiment
+
+
+@dataclass
+class SwitchResult:
+    """Trajectories (one row per 1 kHz step) and a summary. Plain data."""
+
+    coupling: str
+    params: SwitchParams
+    seed: int
+    t_s: np.ndarray
+    x_m: np.ndarray
+    v_m: np.ndarray
+    x_s: np.ndarray
+    v_s: np.ndarray
+    f_md_n: np.ndarray
+    f_sd_n: np.ndarray
+    f_m_n: np.ndarray
+    f_s_n: np.ndarray
+    f_h_n: np.ndarray
+    f_e_n: np.ndarray
+    alpha: np.ndarray
+    rest_length_m: np.ndarray
+    tank_master_j: np.ndarray
+    tank_slave_j: np.ndarray
+    storage_j: np.ndarray
+    port_work_j: np.ndarray
+    balance_residual_j: np.ndarray
+    slave_goal_m: np.ndarray
+    injection_n_s_per_m: np.ndarray
+    cutoffs: int
+    events: list[dict[str, Any]] = field(default_factory=list)
+    summary: dict[str, Any] = field(default_factory=dict)
+
+    def log_rows(self, rate_hz: float = LOG_RATE_HZ) -> list[tuple[str, int, dict[str, Any]]]:
+        """(topic, log_time_ns, message) rows for /teleop/master, /teleop/slave, /teleop/coupling."""
+        step = max(1, int(round(1.0 / (rate_hz * self.params.dt_s))))
+        rows: list[tuple[str, int, dict[str, Any]]] = []
+        quat = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}  # orientation held fixed (Omni)
+
+        def num(v: float) -> float | None:
+            return None if not np.isfinite(v) else float(v)
+
+        for i in range(0, len(self.t_s), step):
+            t_ns = int(round(self.t_s[i] * 1e9))
+            for topic, x, v in (("/teleop/master", self.x_m[i], self.v_m[i]),
+                                ("/teleop/slave", self.x_s[i], self.v_s[i])):
+                rows.append((topic, t_ns, {"position_m": x.tolist(), "orientation": quat,
+                                           "velocity_m_per_s": v.tolist()}))
+            rows.append(("/teleop/coupling", t_ns, {
+                "coupling": self.coupling,
+                "f_md_n": self.f_md_n[i].tolist(), "f_sd_n": self.f_sd_n[i].tolist(),
+                "f_m_n": self.f_m_n[i].tolist(), "f_s_n": self.f_s_n[i].tolist(),
+                "alpha": float(self.alpha[i]), "rest_length_m": self.rest_length_m[i].tolist(),
+                "tank_master_j": num(self.tank_master_j[i]), "tank_slave_j": num(self.tank_slave_j[i]),
+            }))
+        return rows
+
+
+def run_switch_experiment(coupling: str = "two-layer", params: SwitchParams | None = None,
+                          seed: int = 0) -> SwitchResult:
+    """Simulate the switch to teleoperation with one coupling; deterministic for a seed."""
+    if coupling not in COUPLINGS:
+        raise TeleopError(f"unknown coupling {coupling!r}; choose one of {', '.join(COUPLINGS)}")
+    p = params or SwitchParams()
+    rng = np.random.default_rng(seed)
+    dt = p.dt_s
+    n = int(round(p.duration_s / dt)) + 1
+    k_sw = int(round(p.t_switch_s / dt))
+    th = p.tank
+    kc, bc = p.coupling_stiffness_n_per_m, p.coupling_damping_n_s_per_m
+    offset = np.asarray(p.offset_m, float)
+
+    x_s0 = np.asarray(p.slave_at_switch_m, float)
+    x_m0 = x_s0 + offset
+    x_m, v_m, x_s, v_s = x_m0.copy(), np.zeros(3), x_s0.copy(), np.zeros(3)
+    axis = np.asarray(p.tissue.axis, float)
+    axis = axis / np.linalg.norm(axis)
+    tissue = _Tissue(skin_point_m=x_s0 - p.tissue.depth_at_switch_m * axis, entry_m=None, axis=axis)
+    op = mst.OperatorState.start(x_m0, rng)
+    two_layer = coupling == "two-layer"
+    tank_m = tank_s = p.tank_initial_j if two_layer else math.nan
+    inj_m = inj_s = 0.0
+    latched = False
+    t_task: float | None = None
+    cutoffs = 0
+
+    arr = {name: np.zeros((n, 3)) for name in
+           ("x_m", "v_m", "x_s", "v_s", "f_md", "f_sd", "f_m", "f_s", "f_h", "f_e", "l", "goal")}
+    sca = {name: np.zeros(n) for name in ("alpha", "tm", "ts", "storage", "work", "resid", "inj")}
+    arr["goal"][:] = np.nan
+
+    def storage() -> float:
+        h = 0.5 * p.master.mass_kg * float(v_m @ v_m) + 0.5 * p.slave.mass_kg * float(v_s @ v_s)
+        if two_layer:
+            return h + tank_m + tank_s
+        rest = offset if coupling == "rest-length" else np.zeros(3)
+        if t < p.t_switch_s:
+            return h
+        d = x_m - x_s - rest
+        return h + 0.5 * kc * float(d @ d)
+
+    for k in range(n):
+        t = k * dt
+        active = k >= k_sw
+        # -- transparency layer / baseline couplings
+        if not active:
+            l_vec, alpha = offset.copy(), 0.0
+            f_md = f_sd = np.zeros(3)
+        elif coupling == "two-layer":
+            l_vec = rest_length(p, t)
+            e = float(np.linalg.norm(x_m - x_s))
+            alpha = 1.0 if latched else alpha_weight(p, e, float(np.linalg.norm(l_vec)))
+            if alpha >= 1.0 and not latched:
+                latched = True
+                t_task = t + p.task.start_delay_s
+            f_md, f_sd = desired_forces(kc, bc, x_m, v_m, x_s, v_s, l_vec, alpha)
+        else:
+            l_vec = offset.copy() if coupling == "rest-length" else np.zeros(3)
+            alpha = 1.0
+            if t_task is None:
+                t_task = t + p.task.start_delay_s
+            f_md, f_sd = desired_forces(kc, bc, x_m, v_m, x_s, v_s, l_vec, 1.0)
+        goal = slave_goal(p, x_s0, t_task, t)
+        f_h, op = mst.operator_force(p.operator, op, t_s=t, dt_s=dt, x_m=x_m, v_m=v_m, x_s=x_s,
+                                     slave_goal_m=goal, aligning=active and goal is None,
+                                     x_m_at_switch=x_m0)
+        if not active:  # before the switch the operator rests the hand where it is
+            f_h = p.operator.stiffness_n_per_m * (x_m0 - x_m) - p.operator.damping_n_s_per_m * v_m
+        f_e = _tissue_force(p.tissue, tissue, x_s, v_s)
+        s0 = storage()
+
+        # -- passivity layer (two-layer) or direct application (baselines)
+        if two_layer:
+            sig_m, sig_s = tank_m < th.max_j, tank_s < th.max_j
+            req_m, req_s = tank_m < th.request_j, tank_s < th.request_j
+            send_m = p.transfer_rate_w * dt if (req_s and tank_m >= th.available_j) else 0.0
+            send_s = p.transfer_rate_w * dt if (req_m and tank_s >= th.available_j) else 0.0
+            f_m, v_m1, w_m, cut_m = _tank_side(th, tank_m, send_m, f_md, f_h, p.master, v_m, inj_m, dt)
+            if active:
+                f_s, v_s1, w_s, cut_s = _tank_side(th, tank_s, send_s, f_sd, f_e, p.slave, v_s, inj_s, dt)
+            else:  # autonomous mode: the slave is locked on its (finished) reference
+                f_s, v_s1, w_s, cut_s = np.zeros(3), np.zeros(3), 0.0, False
+            cutoffs += int(cut_m) + int(cut_s)
+            d_m = (p.master.damping_n_s_per_m + inj_m) * float(v_m1 @ v_m1) * dt
+            d_s = (p.slave.damping_n_s_per_m + inj_s) * float(v_s1 @ v_s1) * dt
+            # (2.56): dissipated energy that a full tank cannot store goes to the other tank
+            recv_m = send_s + (0.0 if sig_s else d_s)
+            recv_s = send_m + (0.0 if sig_m else d_m)
+            new_m = tank_m - w_m - send_m + ((d_m + recv_m) if sig_m else 0.0)
+            new_s = tank_s - w_s - send_s + ((d_s + recv_s) if sig_s else 0.0)
+            tank_m, tank_s = min(new_m, th.max_j), min(new_s, th.max_j)  # surplus is dissipated
+            # damping injection: only when the other tank cannot help (last resort)
+            rate = p.injection_rate_n_s_per_m_per_s * dt
+            need_m = tank_m < th.request_j and tank_s < th.available_j
+            need_s = tank_s < th.request_j and tank_m < th.available_j
+            inj_m = min(inj_m + rate, p.injection_max_n_s_per_m) if need_m else max(inj_m - rate, 0.0)
+            inj_s = min(inj_s + rate, p.injection_max_n_s_per_m) if need_s else max(inj_s - rate, 0.0)
+        else:
+            f_m, f_s = f_md, f_sd
+            v_m1 = mst.velocity_after(p.master, v_m, f_m + f_h, dt)
+            v_s1 = mst.velocity_after(p.slave, v_s, f_s + f_e, dt) if active else np.zeros(3)
+        dx_m, dx_s = dt * v_m1, dt * v_s1
+        work = float(f_h @ dx_m) + float(f_e @ dx_s)
+
+        for name, val in (("x_m", x_m), ("v_m", v_m), ("x_s", x_s), ("v_s", v_s), ("f_md", f_md),
+                          ("f_sd", f_sd), ("f_m", f_m), ("f_s", f_s), ("f_h", f_h), ("f_e", f_e),
+                          ("l", l_vec)):
+            arr[name][k] = val
+        if goal is not None:
+            arr["goal"][k] = goal
+        sca["alpha"][k], sca["tm"][k], sca["ts"][k] = alpha, tank_m, tank_s
+        sca["inj"][k] = inj_m + inj_s
+        x_m, v_m, x_s, v_s = x_m + dx_m, v_m1, x_s + dx_s, v_s1
+        t = (k + 1) * dt
+        s1 = storage()
+        sca["storage"][k], sca["work"][k], sca["resid"][k] = s0, work, s1 - s0 - work
+
+    events = [{"t_s": p.t_switch_s, "action": "stop", "component": c} for c in COMPONENTS_STOPPED]
+    events += [{"t_s": p.t_switch_s, "action": "start", "component": c} for c in COMPONENTS_STARTED[coupling]]
+    res = SwitchResult(
+        coupling=coupling, params=p, seed=seed, t_s=np.arange(n) * dt,
+        x_m=arr["x_m"], v_m=arr["v_m"], x_s=arr["x_s"], v_s=arr["v_s"], f_md_n=arr["f_md"],
+        f_sd_n=arr["f_sd"], f_m_n=arr["f_m"], f_s_n=arr["f_s"], f_h_n=arr["f_h"], f_e_n=arr["f_e"],
+        alpha=sca["alpha"], rest_length_m=arr["l"], tank_master_j=sca["tm"], tank_slave_j=sca["ts"],
+        storage_j=sca["storage"], port_work_j=sca["work"], balance_residual_j=sca["resid"],
+        slave_goal_m=arr["goal"], injection_n_s_per_m=sca["inj"], cutoffs=cutoffs, events=events)
+    res.summary = summarise(res)
+    return res
+
+
+def summarise(r: SwitchResult) -> dict[str, Any]:
+    """The figures the done-when criteria and the comparison report use."""
+    p = r.params
+    k_sw = int(round(p.t_switch_s / p.dt_s))
+    e = np.linalg.norm(r.x_m - r.x_s, axis=1)
+    f_s = np.linalg.norm(r.f_s_n, axis=1)
+    f_m = np.linalg.norm(r.f_m_n, axis=1)
+    steps = np.linalg.norm(np.diff(r.f_s_n, axis=0), axis=1)  # steps[k] = |F_s[k+1] - F_s[k]|
+    after = np.nonzero(e[k_sw:] < ALIGNED_DISTANCE_M)[0]
+    k_al = k_sw + int(after[0]) if after.size else None
+    moved = np.linalg.norm(r.x_s - r.x_s[k_sw], axis=1)
+    pre = moved[k_sw:(k_al + 1) if k_al is not None else None]
+    latched = np.nonzero(r.alpha[k_sw:] >= 1.0)[0]
+    goal_ok = np.isfinite(r.slave_goal_m[:, 0])
+    track = np.linalg.norm(r.x_s[goal_ok] - r.slave_goal_m[goal_ok], axis=1)
+    tail = max(1, int(round(1.0 / p.dt_s)))
+    out: dict[str, Any] = {
+        "coupling": r.coupling,
+        "offset_norm_m": float(np.linalg.norm(p.offset_m)),
+        "k_times_offset_n": float(p.coupling_stiffness_n_per_m * np.linalg.norm(p.offset_m)),
+        "slave_force_at_switch_n": float(f_s[k_sw]),
+        "master_force_at_switch_n": float(f_m[k_sw]),
+        "max_slave_force_step_at_switch_n": float(steps[k_sw - 1]) if k_sw > 0 else float(f_s[0]),
+        "max_slave_force_step_after_switch_n": float(steps[k_sw:].max()),
+        "max_slave_force_n": float(f_s[k_sw:].max()),
+        "max_master_force_n": float(f_m[k_sw:].max()),
+        "time_to_within_0_01_m_s": (float((k_al - k_sw) * p.dt_s) if k_al is not None else None),
+        "slave_motion_before_within_0_01_m_m": float(pre.max()) if pre.size else 0.0,
+        "slave_motion_first_0_5_s_m": float(moved[k_sw:k_sw + int(round(0.5 / p.dt_s)) + 1].max()),
+        "time_to_alpha_one_s": float(latched[0] * p.dt_s) if latched.size else None,
+        "slave_tracking_rms_m": float(np.sqrt(np.mean(track**2))) if track.size else None,
+        "final_master_slave_distance_m": float(e[-tail:].mean()),
+        "max_balance_residual_j": float(r.balance_residual_j[k_sw:].max()),
+        "cumulative_balance_j": float(np.sum(r.balance_residual_j[k_sw:])),
+        "passivity_layer_cutoffs": int(r.cutoffs),
+        "injection_active_s": float(np.count_nonzero(r.injection_n_s_per_m > 0) * p.dt_s),
+    }
+    if r.coupling == "two-layer":
+        out["min_tank_master_j"] = float(np.min(r.tank_master_j))
+        out["min_tank_slave_j"] = float(np.min(r.tank_slave_j))
+        out["max_tank_master_j"] = float(np.max(r.tank_master_j))
+        out["max_tank_slave_j"] = float(np.max(r.tank_slave_j))
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# Logging and the reproduction target
+
+
+TELEOP_SCHEMAS: dict[str, dict[str, Any]] = {
+    "/teleop/master": {"title": "isur.TeleopPose", "type": "object",
+                       "properties": {"position_m": {"type": "array", "items": {"type": "number"}},
+                                      "orientation": {"type": "object"},
+                                      "velocity_m_per_s": {"type": "array", "items": {"type": "number"}}},
+                       "required": ["position_m", "velocity_m_per_s"]},
+    "/teleop/coupling": {"title": "isur.TeleopCoupling", "type": "object",
+                         "properties": {k: {} for k in ("coupling", "f_md_n", "f_sd_n", "f_m_n", "f_s_n",
+                                                        "alpha", "rest_length_m", "tank_master_j",
+                                                        "tank_slave_j")},
+                         "required": ["f_md_n", "f_sd_n", "alpha", "rest_length_m",
+                                      "tank_master_j", "tank_slave_j"]},
+}
+TELEOP_SCHEMAS["/teleop/slave"] = TELEOP_SCHEMAS["/teleop/master"]
+
+
+def write_mcap(rows: list[tuple[str, int, dict[str, Any]]], path: Path,
+               schemas: dict[str, dict[str, Any]]) -> bool:
+    """Write rows through execute.mcaplog; False (and nothing written) if it is not there yet."""
+    try:
+        from execute.mcaplog import McapLog
+    except ImportError:
+        log.warning("execute.mcaplog is not available; %s not written", path)
+        return False
+    mlog = McapLog.open(path)
+    try:
+        for topic, schema in schemas.items():
+            mlog.register(topic, schema)
+        for topic, t_ns, msg in sorted(rows, key=lambda r: r[1]):
+            mlog.write(topic, t_ns, msg)
+    finally:
+        mlog.close()
+    return True
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, float):
+        return float(f"{x:.6g}")
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    return x
+
+
+def comparison_table(summaries: dict[str, dict[str, Any]]) -> str:
+    """Markdown table: one column per coupling."""
+    rows = [
+        ("force on the slave at the switch [N]", "slave_force_at_switch_n"),
+        ("force on the master at the switch [N]", "master_force_at_switch_n"),
+        ("K |L| [N]", "k_times_offset_n"),
+        ("largest slave-force step after the switch [N/ms]", "max_slave_force_step_after_switch_n"),
+        ("largest slave force after the switch [N]", "max_slave_force_n"),
+        ("time until master-slave distance < 0.01 m [s]", "time_to_within_0_01_m_s"),
+        ("slave motion before that [m]", "slave_motion_before_within_0_01_m_m"),
+        ("slave motion in the first 0.5 s [m]", "slave_motion_first_0_5_s_m"),
+        ("time until alpha = 1 [s]", "time_to_alpha_one_s"),
+        ("slave tracking RMS during the task [m]", "slave_tracking_rms_m"),
+        ("final master-slave distance [m]", "final_master_slave_distance_m"),
+        ("largest per-step passivity residual [J]", "max_balance_residual_j"),
+        ("passivity-layer cut-offs", "passivity_layer_cutoffs"),
+        ("min master / slave tank [J]", None),
+    ]
+    names = list(summaries)
+    lines = ["| quantity | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for label, key in rows:
+        cells = []
+        for nme in names:
+            s = summaries[nme]
+            if key is None:
+                v = (f"{s['min_tank_master_j']:.3g} / {s['min_tank_slave_j']:.3g}"
+                     if "min_tank_master_j" in s else "n/a (no tanks)")
+            else:
+                val = s.get(key)
+                v = "never" if val is None else (f"{val:.4g}" if isinstance(val, float) else str(val))
+            cells.append(v)
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def reproduce_thesis_switch(out_dir: Path | str, seed: int = 0, params: SwitchParams | None = None,
+                            write_logs: bool = True) -> dict[str, Any]:
+    """Run the thesis ch. 4.3.3 switch with the three couplings; write figures, report, logs.
+
+    Writes ``fig_4_21_positions.png``, ``fig_4_22_z_detail.png``, ``fig_4_23_tanks.png``,
+    ``fig_switch_forces.png``, ``switch_report.md``, ``switch_summary.json`` and (when
+    execute.mcaplog is there) ``teleop_<coupling>.mcap``. Returns the summary dict.
+    """
+    from execute import teleop_figures as figs
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    p = params or SwitchParams()
+    results = {c: run_switch_experiment(c, p, seed) for c in COUPLINGS}
+    summaries = {c: r.summary for c, r in results.items()}
+    files = figs.switch_figures(results, out)
+    logs = []
+    if write_logs:
+        for c, r in results.items():
+            path = out / f"teleop_{c}.mcap"
+            if write_mcap(r.log_rows(), path, TELEOP_SCHEMAS):
+                logs.append(path.name)
+    two = summaries["two-layer"]
+    checks = {
+        "two_layer_zero_force_at_switch": two["slave_force_at_switch_n"] == 0.0,
+        "two_layer_slave_still_until_within_0_01_m": two["slave_motion_before_within_0_01_m_m"] < 1e-3,
+        "two_layer_passivity_balance": two["max_balance_residual_j"] <= BALANCE_TOL_J,
+        "two_layer_tanks_above_epsilon": min(two["min_tank_master_j"], two["min_tank_slave_j"]) > p.tank.epsilon_j,
+        "pd_abrupt_force_is_k_l": abs(summaries["pd"]["slave_force_at_switch_n"] - summaries["pd"]["k_times_offset_n"])
+        < 1e-9 * max(1.0, summaries["pd"]["k_times_offset_n"]),
+    }
+    summary = {"schema_version": 1, "target": "thesis-switch", "seed": seed,
+               "params": _jsonable(asdict(p)), "couplings": _jsonable(summaries), "checks": checks,
+               "figures": files, "logs": logs}
+    (out / "switch_summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    report = [
+        "# Switch to teleoperation: three couplings side by side (thesis ch. 4.3.3)",
+        "",
+        f"K = {p.coupling_stiffness_n_per_m} N/m, B = {p.coupling_damping_n_s_per_m} N s/m, "
+        f"R_m = {p.master.damping_n_s_per_m} N s/m, R_s = {p.slave.damping_n_s_per_m} N s/m; tanks "
+        f"T_max {p.tank.max_j} J, T_ava {p.tank.available_j} J, T_req {p.tank.request_j} J, "
+        f"epsilon {p.tank.epsilon_j} J; e1 = lambda1 = {p.e1_m} m, e2 = lambda2 = {p.e2_m} m; "
+        f"offset L = {tuple(p.offset_m)} m; switch at t = {p.t_switch_s} s; seed {seed}.",
+        "",
+        comparison_table(summaries),
+        "",
+        "Checks: " + ", ".join(f"{k}: {'pass' if v else 'FAIL'}" for k, v in checks.items()),
+        "",
+        "Figures: " + ", ".join(files),
+        "",
+    ]
+    (out / "switch_report.md").write_text("\n".join(report))
+    log.info("thesis-switch written to %s", out)
+    return summary
