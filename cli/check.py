@@ -1,0 +1,66 @@
+"""``isur check plan``: verify a plan independently of the planner that wrote it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from cli.common import EXIT_CHECK_FAILED, CommandError, echo_json, json_option, progress
+
+
+@click.group()
+def check() -> None:
+    """Independent checks of plans and cases."""
+
+
+@check.command("plan")
+@click.argument("plan_file", type=click.Path(path_type=Path, dir_okay=False))
+@click.option("--case", "case_path", required=True, type=click.Path(path_type=Path), help="Case folder or case.yaml.")
+@click.option("--spacing-mm", default=0.5, show_default=True, type=click.FloatRange(0.05, 0.5),
+              help="Voxel spacing of the coverage check (0.5 mm or finer).")
+@click.option("--repair", is_flag=True, help="Try to close holes in non-watertight meshes instead of refusing them.")
+@json_option
+def check_plan(plan_file: Path, case_path: Path, spacing_mm: float, repair: bool, as_json: bool) -> None:
+    """Recompute a plan's metrics and constraints on its case, without trusting the planner.
+
+    Coverage is counted on its own voxel grid, distances come from signed-distance
+    queries and python-fcl. Exits 0 when every check passes, 4 when one fails.
+    """
+    from cryoplan.anatomy import load_anatomy
+    from cryoplan.case import load_case
+    from cryoplan.plan import load_plan
+    from cryoplan.verify import verify_plan
+
+    with progress("verifying plan", total=3) as advance:
+        plan = load_plan(plan_file)
+        case = load_case(case_path)
+        if plan.case_id != case.case_id:
+            raise CommandError(f"{plan_file}: plan is for case {plan.case_id!r}, not {case.case_id!r}")
+        advance()
+        anatomy = load_anatomy(case, repair=repair)
+        advance()
+        report = verify_plan(case, anatomy, plan, spacing_m=spacing_mm * 1e-3)
+        advance()
+    result = {"plan": str(plan_file), "case": case.case_id, "ok": report.ok, "violations": report.violations,
+              "metrics": report.metrics, "details": report.details}
+    if as_json:
+        echo_json(result)
+    else:
+        m = report.metrics
+        click.echo(f"plan {plan_file} on case {case.case_id}: {'OK' if report.ok else 'FAILED'}")
+        click.echo(f"  needles               {m['n_needles']}")
+        click.echo(f"  tumour coverage       {100 * m['tumor_coverage']:.2f} %")
+        if m["margin_coverage"] is not None:
+            click.echo(f"  margin coverage       {100 * m['margin_coverage']:.2f} % ({case.constraints.target_margin_mm:g} mm)")
+        if m["min_margin_mm"] is not None:
+            click.echo(f"  min margin            {m['min_margin_mm']:.1f} mm")
+        click.echo(f"  max inter-needle angle {m['max_inter_needle_angle_deg']:.1f} deg")
+        for name, d in m["min_clearance_mm"].items():
+            click.echo(f"  clearance {name:<12} {d:.1f} mm")
+        for name, v in m["healthy_frozen_ml"].items():
+            click.echo(f"  healthy frozen {name:<8} {v:.2f} mL")
+        for v in report.violations:
+            click.echo(f"  VIOLATION {v}")
+    if not report.ok:
+        raise click.exceptions.Exit(EXIT_CHECK_FAILED)

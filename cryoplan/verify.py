@@ -1,0 +1,366 @@
+"""Independent plan verifier: recompute a plan's metrics without trusting the planner.
+
+Everything here is recomputed from the case's anatomy and the needles' entry and
+tip points: iceballs are rebuilt from the case's cryoprobe model (a plan whose
+iceballs disagree with it fails ``iceball_model``), coverage is counted on a voxel
+grid (0.5 mm or finer), distances come from open3d's signed-distance queries on
+the structure surfaces and collisions from python-fcl. The planner uses none of
+this module for its own decisions.
+
+Named checks (``VerifyReport.violations``):
+
+``coverage``            tumour voxels outside every iceball
+``margin``              tumour dilated by ``target_margin_mm`` not fully covered
+``clearance:<name>``    a needle shaft within the clearance of a forbidden structure
+``inter_needle_angle``  two needles farther apart than ``max_inter_needle_angle_deg``
+``needle_separation``   two shafts closer than ``min_needle_separation_mm``
+``grid_hole``           an entry not at a hole of the insertion grid
+``forbidden_hole``      an entry through a forbidden hole
+``entry_on_skin``       an entry not on the skin surface
+``tip_in_body``         a tip outside the body
+``needle_length``       entry-to-tip longer than the needle
+``iceball_model``       a plan iceball that is not the case's probe model at that needle
+``probe_count``         more needles than ``max_probes``
+``no_needles``          an empty plan
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cryoplan import constants
+from cryoplan.anatomy import Anatomy
+from cryoplan.case import CryoCase
+from cryoplan.plan import CryoPlan, Metrics
+
+log = logging.getLogger(__name__)
+
+NEEDLE_SAMPLE_STEP_M = 0.25e-3
+"""Spacing of points along a needle axis for distance queries (error below 0.03 mm for 0.5 mm clearances)."""
+
+ICEBALL_MODEL_TOL_MM = 0.05
+"""Plan iceball centre/axes may differ from the case probe model by this much (file rounding)."""
+
+SKIN_TOL_M = constants.GRID_ON_SKIN_TOL_M
+
+
+@dataclass
+class VerifyReport:
+    metrics: dict
+    violations: list[str]
+    details: dict = field(default_factory=dict)
+    spacing_m: float = constants.VOXEL_SPACING_M
+
+    @property
+    def ok(self) -> bool:
+        return not self.violations
+
+    def as_metrics(self) -> Metrics:
+        return Metrics(**self.metrics)
+
+
+# ------------------------------------------------------------------------------------------------
+# geometry helpers (free functions on arrays)
+
+
+def ellipsoid_membership(points: np.ndarray, centers: np.ndarray, axes: np.ndarray, a: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """q_i(p) = |p_perp|^2/a_i^2 + (p_par)^2/c_i^2 for each point and ellipsoid; (n, m) float. Inside iff q <= 1."""
+    d = points[:, None, :] - centers[None, :, :]
+    par = np.einsum("nmk,mk->nm", d, axes)
+    perp2 = np.einsum("nmk,nmk->nm", d, d) - par**2
+    return perp2 / a[None, :] ** 2 + par**2 / c[None, :] ** 2
+
+
+def segment_distance(p0, p1, q0, q1) -> float:
+    """Smallest distance between segments [p0, p1] and [q0, q1] (clamped closest points)."""
+    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
+    a, e, f = d1 @ d1, d2 @ d2, d2 @ r
+    c, b = d1 @ r, d1 @ d2
+    denom = a * e - b * b
+    s = np.clip((b * f - c * e) / denom, 0, 1) if denom > 1e-18 else 0.0
+    t = (b * s + f) / e
+    if t < 0:
+        t, s = 0.0, np.clip(-c / a, 0, 1)
+    elif t > 1:
+        t, s = 1.0, np.clip((b - c) / a, 0, 1)
+    return float(np.linalg.norm((p0 + d1 * s) - (q0 + d2 * t)))
+
+
+class _Surface:
+    """open3d raycasting scene over one closed mesh: occupancy and signed distance (metres)."""
+
+    def __init__(self, mesh):
+        import open3d as o3d
+
+        self._o3c = o3d.core
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.scene.add_triangles(
+            o3d.core.Tensor(np.asarray(mesh.vertices, dtype=np.float32)),
+            o3d.core.Tensor(np.asarray(mesh.faces, dtype=np.uint32)),
+        )
+
+    def _t(self, pts):
+        return self._o3c.Tensor(np.ascontiguousarray(pts, dtype=np.float32))
+
+    def signed_distance(self, pts: np.ndarray) -> np.ndarray:
+        """Negative inside."""
+        if len(pts) == 0:
+            return np.zeros(0)
+        return self.scene.compute_signed_distance(self._t(pts)).numpy().astype(float)
+
+    def inside(self, pts: np.ndarray) -> np.ndarray:
+        if len(pts) == 0:
+            return np.zeros(0, bool)
+        return self.scene.compute_occupancy(self._t(pts)).numpy() > 0.5
+
+
+def _fcl_collides(mesh, p0: np.ndarray, p1: np.ndarray, radius: float) -> bool:
+    """python-fcl: does the needle cylinder from p0 to p1 intersect the mesh?"""
+    import fcl
+
+    bvh = fcl.BVHModel()
+    bvh.beginModel(len(mesh.vertices), len(mesh.faces))
+    bvh.addSubModel(np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int32))
+    bvh.endModel()
+    d = p1 - p0
+    length = float(np.linalg.norm(d))
+    z = d / length
+    x = np.cross(z, [1.0, 0, 0] if abs(z[0]) < 0.9 else [0, 1.0, 0])
+    x /= np.linalg.norm(x)
+    rot = np.column_stack([x, np.cross(z, x), z])
+    cyl = fcl.CollisionObject(fcl.Cylinder(radius, length), fcl.Transform(rot, (p0 + p1) / 2))
+    obj = fcl.CollisionObject(bvh, fcl.Transform())
+    return fcl.collide(cyl, obj, fcl.CollisionRequest(), fcl.CollisionResult()) > 0
+
+
+# ------------------------------------------------------------------------------------------------
+
+
+def _iceballs_from_case(case: CryoCase, plan: CryoPlan):
+    """Iceballs rebuilt from the case probe model at each needle (centres, axes, a, c in metres)."""
+    ib = case.cryoprobe.iceball
+    tips = np.array([n.tip_ras_m for n in plan.needles])
+    entries = np.array([n.entry_ras_m for n in plan.needles])
+    dirs = tips - entries
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    centers = tips - dirs * ib.center_offset_from_tip_mm * constants.MM
+    n = len(plan.needles)
+    a = np.full(n, ib.diameter_mm / 2 * constants.MM)
+    c = np.full(n, ib.length_mm / 2 * constants.MM)
+    return centers, dirs, a, c
+
+
+def _grid_over(boxes: list[np.ndarray], spacing: float) -> tuple[np.ndarray, tuple[int, int, int], np.ndarray]:
+    lo = np.min([b[0] for b in boxes], axis=0) - 2 * spacing
+    hi = np.max([b[1] for b in boxes], axis=0) + 2 * spacing
+    shape = tuple(int(np.ceil((hi[k] - lo[k]) / spacing)) + 1 for k in range(3))
+    axes = [lo[k] + spacing * np.arange(shape[k]) for k in range(3)]
+    pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    return pts, shape, lo
+
+
+def _union_inside(points: np.ndarray, centers, dirs, a, c, chunk: int = 200_000) -> np.ndarray:
+    out = np.zeros(len(points), bool)
+    for s in range(0, len(points), chunk):
+        q = ellipsoid_membership(points[s : s + chunk], centers, dirs, a, c)
+        out[s : s + chunk] = (q <= 1.0).any(axis=1)
+    return out
+
+
+def _min_margin_m(tumor_mesh, centers, dirs, a, c, spacing: float) -> float:
+    """Signed distance from the tumour surface to the boundary of the iceball union (min over the surface).
+
+    The union boundary is found by marching cubes of the smooth field 1 - min_i sqrt(q_i) on a fine
+    grid around the tumour; positive: the union reaches that far beyond every tumour point.
+    """
+    import mcubes
+    import trimesh
+
+    lo = tumor_mesh.bounds[0] - 0.03
+    hi = tumor_mesh.bounds[1] + 0.03
+    h = spacing
+    shape = tuple(int(np.ceil((hi[k] - lo[k]) / h)) + 1 for k in range(3))
+    axes = [lo[k] + h * np.arange(shape[k]) for k in range(3)]
+    pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    field = np.empty(len(pts))
+    for s in range(0, len(pts), 200_000):
+        q = ellipsoid_membership(pts[s : s + 200_000], centers, dirs, a, c)
+        field[s : s + 200_000] = 1.0 - np.sqrt(q.min(axis=1))
+    vol = field.reshape(shape)
+    import trimesh.sample as tsample
+
+    samples, _ = tsample.sample_surface_even(tumor_mesh, 4000, seed=0)
+    samples = np.vstack([samples, tumor_mesh.vertices])
+    if vol.max() <= 0:
+        return -float("inf")
+    padded = np.pad(vol, 1, constant_values=-1.0)
+    verts, faces = mcubes.marching_cubes(padded, 0.0)
+    verts = (verts - 1.0) * h + lo
+    union = trimesh.Trimesh(verts, faces, process=True)
+    if union.volume < 0:
+        union.invert()
+    sd = _Surface(union).signed_distance(samples)
+    return float(-sd.max())
+
+
+def verify_plan(case: CryoCase, anatomy: Anatomy, plan: CryoPlan, spacing_m: float = constants.VOXEL_SPACING_M) -> VerifyReport:
+    """Recompute every metric of ``plan`` on ``case``; list the named checks that fail."""
+    if spacing_m > constants.VOXEL_SPACING_M + 1e-12:
+        raise ValueError(f"verifier spacing must be {constants.VOXEL_SPACING_M * 1e3} mm or finer, got {spacing_m * 1e3} mm")
+    cons = case.constraints
+    violations: list[str] = []
+    details: dict = {}
+    n = len(plan.needles)
+    if n == 0:
+        metrics = dict(
+            tumor_coverage=0.0, margin_coverage=0.0 if cons.target_margin_mm > 0 else None, min_margin_mm=None,
+            healthy_frozen_ml={"total": 0.0}, healthy_beyond_shell_ml=0.0,
+            min_clearance_mm={s.name: float("inf") for s in anatomy.forbidden}, max_inter_needle_angle_deg=0.0,
+            min_needle_separation_mm=None, n_needles=0, constraint_violations=["no_needles", "coverage"],
+        )
+        metrics["min_clearance_mm"] = {k: 1e9 for k in metrics["min_clearance_mm"]}
+        return VerifyReport(metrics, ["no_needles", "coverage"], details, spacing_m)
+
+    centers, dirs, a, c = _iceballs_from_case(case, plan)
+    entries = np.array([nd.entry_ras_m for nd in plan.needles])
+    tips = np.array([nd.tip_ras_m for nd in plan.needles])
+
+    # -- iceballs in the file agree with the probe model
+    bad_model = []
+    for k, nd in enumerate(plan.needles):
+        ib = nd.iceball
+        want_c = centers[k] / constants.MM
+        ok = (np.linalg.norm(np.asarray(ib.center_ras_mm) - want_c) <= ICEBALL_MODEL_TOL_MM
+              and abs(ib.semi_axes_mm[0] - a[k] / constants.MM) <= ICEBALL_MODEL_TOL_MM
+              and abs(ib.semi_axes_mm[2] - c[k] / constants.MM) <= ICEBALL_MODEL_TOL_MM
+              and np.linalg.norm(np.asarray(ib.axis) - dirs[k]) <= 1e-3)
+        if not ok:
+            bad_model.append(k)
+    if bad_model:
+        violations.append("iceball_model")
+        details["iceball_model"] = {"needles": bad_model}
+
+    # -- voxel grid over tumour (+ margin) and every iceball
+    margin = cons.target_margin_mm * constants.MM
+    tumor = anatomy.target.mesh
+    boxes = [np.array([tumor.bounds[0] - margin, tumor.bounds[1] + margin])]
+    ext = np.maximum(a, c)[:, None]
+    boxes.append(np.array([(centers - ext).min(0), (centers + ext).max(0)]))
+    pts, shape, lo = _grid_over(boxes, spacing_m)
+    voxel_ml = spacing_m**3 * 1e6
+    frozen = _union_inside(pts, centers, dirs, a, c)
+    tumor_surface = _Surface(tumor)
+    # signed distance to the tumour only where it matters (frozen, or within the margin box)
+    near = frozen.copy()
+    tb_lo, tb_hi = tumor.bounds[0] - margin - spacing_m, tumor.bounds[1] + margin + spacing_m
+    near |= np.all((pts >= tb_lo) & (pts <= tb_hi), axis=1)
+    sd_tumor = np.full(len(pts), np.inf)
+    sd_tumor[near] = tumor_surface.signed_distance(pts[near])
+    in_tumor = sd_tumor <= 0
+    n_tumor = int(in_tumor.sum())
+    coverage = float((in_tumor & frozen).sum() / max(n_tumor, 1))
+    if coverage < 1.0 - constants.COVERAGE_TOL:
+        violations.append("coverage")
+    margin_cov = None
+    if cons.target_margin_mm > 0:
+        in_margin = sd_tumor <= margin
+        margin_cov = float((in_margin & frozen).sum() / max(int(in_margin.sum()), 1))
+        if margin_cov < 1.0 - constants.COVERAGE_TOL:
+            violations.append("margin")
+    min_margin = _min_margin_m(tumor, centers, dirs, a, c, spacing_m)
+
+    # -- healthy tissue frozen, per structure (voxels inside the structure, outside the tumour)
+    body = _Surface(anatomy.skin.mesh)
+    healthy = frozen & ~in_tumor
+    hp = pts[healthy]
+    in_body = body.inside(hp)
+    healthy_ml = {"total": float(in_body.sum() * voxel_ml)}
+    for s in (*anatomy.organs, *anatomy.forbidden):
+        healthy_ml[s.name] = float(_Surface(s.mesh).inside(hp).sum() * voxel_ml)
+    beyond = in_body & (sd_tumor[healthy] > cons.healthy_shell_mm * constants.MM)
+    beyond_ml = float(beyond.sum() * voxel_ml)
+
+    # -- needle clearances to forbidden structures: signed distance along the axis, minus the radius;
+    #    python-fcl confirms contact independently
+    radius = case.cryoprobe.needle_diameter_mm / 2 * constants.MM
+    min_clear = {}
+    for s in anatomy.forbidden:
+        surf = _Surface(s.mesh)
+        best = np.inf
+        hits = []
+        for k in range(n):
+            L = np.linalg.norm(tips[k] - entries[k])
+            m = max(int(np.ceil(L / NEEDLE_SAMPLE_STEP_M)), 1) + 1
+            axis_pts = entries[k] + np.linspace(0, 1, m)[:, None] * (tips[k] - entries[k])
+            d = float(surf.signed_distance(axis_pts).min()) - radius
+            if _fcl_collides(s.mesh, entries[k], tips[k], radius):
+                d = min(d, 0.0)
+            best = min(best, d)
+            if d < s.clearance_m:
+                hits.append(k)
+        min_clear[s.name] = best / constants.MM
+        if hits:
+            violations.append(f"clearance:{s.name}")
+            details[f"clearance:{s.name}"] = {"needles": hits, "required_mm": s.clearance_m / constants.MM}
+
+    # -- pairwise angle and shaft separation
+    max_angle = 0.0
+    min_sep = None
+    for i in range(n):
+        for j in range(i + 1, n):
+            ang = float(np.degrees(np.arccos(np.clip(dirs[i] @ dirs[j], -1, 1))))
+            max_angle = max(max_angle, ang)
+            sep = segment_distance(entries[i], tips[i], entries[j], tips[j]) - 2 * radius
+            min_sep = sep if min_sep is None else min(min_sep, sep)
+    if max_angle > cons.max_inter_needle_angle_deg + 1e-6:
+        violations.append("inter_needle_angle")
+    if min_sep is not None and min_sep < cons.min_needle_separation_mm * constants.MM:
+        violations.append("needle_separation")
+
+    # -- grid, skin, body, length, count
+    grid = case.insertion_grid
+    holes = grid.holes_ras_m()
+    forbidden_holes = {tuple(h) for h in grid.forbidden_holes}
+    bad_grid, bad_forb = [], []
+    for k, nd in enumerate(plan.needles):
+        h = nd.grid_hole
+        if h is None or not (0 <= h[0] < grid.n_u and 0 <= h[1] < grid.n_v) or \
+                np.linalg.norm(entries[k] - holes[h[0], h[1]]) > constants.GRID_HOLE_TOL_M:
+            bad_grid.append(k)
+        elif tuple(h) in forbidden_holes:
+            bad_forb.append(k)
+    if bad_grid:
+        violations.append("grid_hole")
+        details["grid_hole"] = {"needles": bad_grid}
+    if bad_forb:
+        violations.append("forbidden_hole")
+        details["forbidden_hole"] = {"needles": bad_forb}
+    skin_d = np.abs(body.signed_distance(entries))
+    if np.any(skin_d > SKIN_TOL_M):
+        violations.append("entry_on_skin")
+        details["entry_on_skin"] = {"needles": np.flatnonzero(skin_d > SKIN_TOL_M).tolist()}
+    if not body.inside(tips).all():
+        violations.append("tip_in_body")
+    lengths = np.linalg.norm(tips - entries, axis=1)
+    if np.any(lengths > case.cryoprobe.needle_length_mm * constants.MM + 1e-9):
+        violations.append("needle_length")
+    if n > cons.max_probes:
+        violations.append("probe_count")
+
+    metrics = dict(
+        tumor_coverage=coverage,
+        margin_coverage=margin_cov,
+        min_margin_mm=min_margin / constants.MM if np.isfinite(min_margin) else None,
+        healthy_frozen_ml=healthy_ml,
+        healthy_beyond_shell_ml=beyond_ml,
+        min_clearance_mm=min_clear,
+        max_inter_needle_angle_deg=max_angle,
+        min_needle_separation_mm=None if min_sep is None else min_sep / constants.MM,
+        n_needles=n,
+        constraint_violations=list(violations),
+    )
+    details["grid"] = {"shape": list(shape), "spacing_mm": spacing_m / constants.MM, "tumor_voxels": n_tumor}
+    return VerifyReport(metrics, violations, details, spacing_m)
