@@ -1,0 +1,135 @@
+schema_version: 1
+kind: cryo
+case_id: kidney_box_t2
+description: 'Thesis kidney-box phantom (ch. 4.3.1, 4.3.3): right kidney with two
+  20 mm tumours on the posterior face of the lower pole, liver, colon, ribs 11-12
+  and spine in a gelatin box whose surface is the skin; prone patient, 15 x 15 insertion
+  grid (5 mm holes) on the posterior skin over both tumours. Target: tumour 2 (medial).'
+generator:
+  name: isur
+  version: 0.1.0
+  git: f414dc8-dirty
+target:
+  mesh:
+    path: meshes/tumor.stl
+    unit: mm
+  name: tumor
+  category: tumor
+  organ: kidney
+skin:
+  mesh:
+    path: meshes/skin.stl
+    unit: mm
+  name: skin
+  category: skin
+anatomy:
+- mesh:
+    path: meshes/kidney.stl
+    unit: mm
+  name: kidney
+  role: organ
+  category: kidney
+  clearance_mm: 0.0
+- mesh:
+    path: meshes/liver.stl
+    unit: mm
+  name: liver
+  role: forbidden
+  category: liver
+  clearance_mm: 3.0
+- mesh:
+    path: meshes/colon.stl
+    unit: mm
+  name: colon
+  role: forbidden
+  category: colon
+  clearance_mm: 5.0
+- mesh:
+    path: meshes/rib_11.stl
+    unit: mm
+  name: rib_11
+  role: forbidden
+  category: bone
+  clearance_mm: 5.0
+- mesh:
+    path: meshes/rib_12.stl
+    unit: mm
+  name: rib_12
+  role: forbidden
+  category: bone
+  clearance_mm: 5.0
+- mesh:
+    path: meshes/spine.stl
+    unit: mm
+  name: spine
+  role: forbidden
+  category: bone
+  clearance_mm: 5.0
+insertion_grid:
+  origin_ras_mm:
+  - 38.335976
+  - -100.0
+  - -63.765587
+  axis_u_ras:
+  - 1.0
+  - 0.0
+  - 0.0
+  axis_v_ras:
+  - -0.0
+  - -0.0
+  - 1.0
+  hole_spacing_mm: 5.0
+  n_u: 15
+  n_v: 15
+  forbidden_holes: []
+cryoprobe:
+  name: IceRod
+  needle_length_mm: 175.0
+  needle_diameter_mm: 1.5
+  active_length_mm: 30.0
+  iceball:
+    diameter_mm: 27.0
+    length_mm: 50.0
+    center_offset_from_tip_mm: 17.0
+    isotherm_c: -20.0
+constraints:
+  max_inter_needle_angle_deg: 20.0
+  healthy_shell_mm: 10.0
+  min_needle_separation_mm: 5.0
+  target_margin_mm: 0.0
+  max_probes: 8
+registration:
+  robot_from_patient:
+  - - 1.0
+    - 0.0
+    - 0.0
+    - 0.0
+  - - 0.0
+    - 1.0
+    - 0.0
+    - 0.0
+  - - 0.0
+    - 0.0
+    - 1.0
+    - 0.0
+  - - 0.0
+    - 0.0
+    - 0.0
+    - 1.0
+  tip_from_flange:
+  - - 1.0
+    - 0.0
+    - 0.0
+    - 0.0
+  - - 0.0
+    - 1.0
+    - 0.0
+    - 0.0
+  - - 0.0
+    - 0.0
+    - 1.0
+    - 0.0
+  - - 0.0
+    - 0.0
+    - 0.0
+    - 1.0
