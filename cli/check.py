@@ -64,3 +64,34 @@ def check_plan(plan_file: Path, case_path: Path, spacing_mm: float, repair: bool
             click.echo(f"  VIOLATION {v}")
     if not report.ok:
         raise click.exceptions.Exit(EXIT_CHECK_FAILED)
+
+
+@check.command("case")
+@click.argument("case_path", type=click.Path(path_type=Path))
+@click.option("--repair", is_flag=True, help="Try to close holes in non-watertight meshes instead of refusing them.")
+@json_option
+def check_case(case_path: Path, repair: bool, as_json: bool) -> None:
+    """Load a case and check it: schema, files, meshes (watertight, plausible size for the
+    declared unit), tumour inside its organ and the body, insertion grid on the skin.
+
+    Exits 0 when the case is usable, 2 with one line naming the file and the problem otherwise.
+    """
+    from cryoplan.anatomy import load_anatomy
+    from cryoplan.case import load_case
+
+    case = load_case(case_path)
+    anatomy = load_anatomy(case, repair=repair)
+    structures = [
+        {"name": s.name, "role": s.role, "category": s.category, "volume_ml": s.volume_m3 * 1e6,
+         "extent_mm": (s.mesh.extents * 1e3).round(2).tolist(), "clearance_mm": s.clearance_m * 1e3}
+        for s in anatomy.structures
+    ]
+    result = {"case": case.case_id, "ok": True, "structures": structures,
+              "grid_holes": case.insertion_grid.n_u * case.insertion_grid.n_v}
+    if as_json:
+        echo_json(result)
+        return
+    click.echo(f"case {case.case_id}: OK ({len(structures)} structures, {result['grid_holes']} grid holes)")
+    for s in structures:
+        click.echo(f"  {s['name']:<14} {s['role']:<9} {s['category']:<8} {s['volume_ml']:9.2f} mL  "
+                   f"extent {' x '.join(f'{e:.0f}' for e in s['extent_mm'])} mm")

@@ -42,8 +42,9 @@ def run_guarded(group: click.Group, argv: list[str] | None) -> int:
     """Run a click group; return the exit code. One line per error, no traceback."""
     verbose = any(a in ("-v", "-vv", "--verbose") for a in (argv if argv is not None else sys.argv[1:]))
     try:
-        group.main(args=argv, prog_name="isur", standalone_mode=False)
-        return EXIT_OK
+        # with standalone_mode=False click returns the code of a click.exceptions.Exit instead of raising it
+        rv = group.main(args=argv, prog_name="isur", standalone_mode=False)
+        return rv if isinstance(rv, int) else EXIT_OK
     except click.exceptions.Exit as exc:
         return exc.exit_code
     except click.Abort:
