@@ -14,7 +14,7 @@ import pytest
 import trimesh
 import yaml
 
-from tests.cryoplan import synthetic
+from tests.cryoplan import handmade as synthetic
 
 ISUR = [sys.executable, "-m", "cli.main"]
 

@@ -11,7 +11,7 @@ from cryoplan.anatomy import load_anatomy
 from cryoplan.case import load_case
 from cryoplan.plan import CryoPlan
 from cryoplan.verify import ellipsoid_membership, segment_distance, verify_plan
-from tests.cryoplan import synthetic
+from tests.cryoplan import handmade as synthetic
 
 
 @pytest.fixture(scope="module")
