@@ -559,7 +559,7 @@ def comparison_table(summaries: dict[str, dict[str, Any]]) -> str:
     rows = [
         ("force on the slave at the switch [N]", "slave_force_at_switch_n"),
         ("force on the master at the switch [N]", "master_force_at_switch_n"),
-        ("K |L| [N]", "k_times_offset_n"),
+        ("K * norm(L) [N]", "k_times_offset_n"),
         ("largest slave-force step after the switch [N/ms]", "max_slave_force_step_after_switch_n"),
         ("largest slave force after the switch [N]", "max_slave_force_n"),
         ("time until master-slave distance < 0.01 m [s]", "time_to_within_0_01_m_s"),
