@@ -1,0 +1,111 @@
+"""``isur plan cryo``: plan cryoprobe needles for a case (thesis Cryo-planner or the baseline)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from cli.common import CommandError, atomic_output_dir, echo_json, force_option, json_option, progress
+
+
+def _parse_params(values: tuple[str, ...]) -> dict[str, str]:
+    out = {}
+    for v in values:
+        if "=" not in v:
+            raise CommandError(f"--param {v}: expected key=value")
+        k, _, val = v.partition("=")
+        out[k.strip()] = val.strip()
+    return out
+
+
+def _json_default(obj):
+    import numpy as np
+
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return str(obj)
+
+
+@click.command("cryo")
+@click.argument("case_path", metavar="CASE", type=click.Path(path_type=Path))
+@click.option("--out", "out", required=True, type=click.Path(path_type=Path, file_okay=False),
+              help="Output folder (plan.json, plan.mrk.json, iceballs.stl, overview.png, report.md).")
+@click.option("--planner", type=click.Choice(["thesis", "baseline"]), default="thesis", show_default=True,
+              help="thesis: bubble packing + force field + orientation + adding (ch. 4.3.1); baseline: randomised greedy packing.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of every random choice (same seed, same plan).")
+@click.option("--param", "params", multiple=True, metavar="KEY=VALUE",
+              help="Override a planner parameter (see docs/plan-cryo.md); repeatable.")
+@click.option("--repair", is_flag=True, help="Try to close holes in non-watertight meshes instead of refusing them.")
+@click.option("--no-figure", is_flag=True, help="Skip overview.png (faster).")
+@force_option
+@json_option
+def cryo(case_path: Path, out: Path, planner: str, seed: int, params: tuple[str, ...], repair: bool, no_figure: bool,
+         force: bool, as_json: bool) -> None:
+    """Choose the number of cryoprobes and each needle's grid hole and tip so that the iceballs
+    cover the tumour (plus the case's margin) while respecting every insertion constraint.
+
+    Every plan is checked by the independent verifier before it is written; its metrics are the
+    ones stored in plan.json. Exits 3 when no admissible plan exists (report.md and
+    diagnostics.json name the blocking constraint), 4 when the verifier rejects the plan.
+    """
+    from cryoplan.anatomy import load_anatomy
+    from cryoplan.case import load_case
+    from cryoplan.errors import CheckFailed, InfeasibleError
+    from cryoplan.planner import plan_case, resolve_params
+
+    overrides = _parse_params(params)
+    resolve_params(overrides)  # bad --param: exit 2 before any work
+    if out.exists() and out.is_dir() and any(out.iterdir()) and not force:
+        raise CommandError(f"{out}: output directory is not empty (use --force to replace it)")
+    with progress(f"planning {case_path}", total=None) as advance:
+        case = load_case(case_path)
+        anatomy = load_anatomy(case, repair=repair)
+        outcome = plan_case(case, anatomy, planner=planner, params=overrides, seed=seed,
+                            progress=lambda msg: advance(0, msg))
+    plan = outcome.plan
+    with atomic_output_dir(out, force) as tmp:
+        (tmp / "report.md").write_text(outcome.report_md)
+        (tmp / "diagnostics.json").write_text(
+            json.dumps(outcome.diagnostics, indent=2, sort_keys=True, default=_json_default) + "\n")
+        if plan is not None:
+            from cryoplan.iceballs_mesh import iceball_union_mesh
+            from cryoplan.markups import plan_to_markups
+            from cryoplan.plan import save_plan
+
+            save_plan(plan, tmp / "plan.json")
+            (tmp / "plan.mrk.json").write_text(json.dumps(plan_to_markups(plan), indent=2) + "\n")
+            iceball_union_mesh(plan).export(tmp / "iceballs.stl")
+        elif outcome.rejected_plan is not None:
+            from cryoplan.plan import save_plan
+
+            save_plan(outcome.rejected_plan, tmp / "plan.rejected.json")
+        if not no_figure:
+            from cryoplan.figures import render_overview
+
+            shown = plan if plan is not None else outcome.rejected_plan
+            title = None if plan is not None else f"{case.case_id}: NO ADMISSIBLE PLAN ({outcome.diagnostics.get('blocking')})"
+            render_overview(tmp / "overview.png", case, anatomy, shown, title)
+    summary = {
+        "case_id": case.case_id, "planner": planner, "seed": seed, "out": str(out), "feasible": outcome.feasible,
+        "blocking": outcome.diagnostics.get("blocking"),
+        "n_needles": None if plan is None else len(plan.needles),
+        "metrics": None if plan is None or plan.metrics is None else plan.metrics.model_dump(mode="json"),
+        "runtime_s": None if plan is None else plan.provenance.runtime_s,
+        "timings_s": outcome.diagnostics.get("timings_s"),
+    }
+    if as_json:
+        echo_json(summary)
+    elif plan is not None:
+        m = plan.metrics
+        click.echo(f"{case.case_id}: {len(plan.needles)} needles ({planner}), coverage {100 * m.tumor_coverage:.2f} %, "
+                   f"min margin {m.min_margin_mm if m.min_margin_mm is None else round(m.min_margin_mm, 2)} mm, "
+                   f"healthy frozen {m.healthy_frozen_ml.get('total', 0):.1f} mL -> {out}")
+    if plan is None:
+        msg = outcome.diagnostics.get("message", "no admissible plan")
+        if outcome.rejected_plan is not None:
+            raise CheckFailed(f"{case.case_file}: {msg} (diagnostics in {out})")
+        raise InfeasibleError(f"{case.case_file}: {msg} (diagnostics in {out})", outcome.diagnostics.get("blocking"))

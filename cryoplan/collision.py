@@ -1,0 +1,110 @@
+"""Needle collision queries with python-fcl: shaft capsules against structure meshes and each other.
+
+A needle shaft is a capsule of the probe's radius from the skin entry to the tip. A shaft is
+admissible when its surface stays at least ``clearance_m`` (+ a planning safety) from every
+forbidden structure's surface. Entries are on the skin, outside every internal structure, so a
+shaft that reaches into a structure must cross its surface, which the mesh query sees.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+DISTANCE_CACHE_ROUND_M = 1e-6
+"""Entry/tip coordinates are rounded to 1 micrometre to key the distance cache (far below any clearance)."""
+
+
+def _cross(a, b) -> np.ndarray:
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _rotation_z_to(d: np.ndarray) -> np.ndarray:
+    z = d / np.linalg.norm(d)
+    x = _cross(z, (1.0, 0.0, 0.0) if abs(z[0]) < 0.9 else (0.0, 1.0, 0.0))
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, _cross(z, x), z])
+
+
+def capsule_object(entry_m: np.ndarray, tip_m: np.ndarray, radius_m: float):
+    """fcl CollisionObject of a capsule whose axis runs from ``entry_m`` to ``tip_m``."""
+    import fcl
+
+    d = np.asarray(tip_m, float) - np.asarray(entry_m, float)
+    length = float(np.linalg.norm(d))
+    tf = fcl.Transform(_rotation_z_to(d), (np.asarray(entry_m) + np.asarray(tip_m)) / 2)
+    return fcl.CollisionObject(fcl.Capsule(radius_m, length), tf)
+
+
+def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> float:
+    """Closest distance between segments p0-p1 and q0-q1 (closed form, clamped)."""
+    u, v, w = p1 - p0, q1 - q0, p0 - q0
+    a, b, c, d, e = u @ u, u @ v, v @ v, u @ w, v @ w
+    den = a * c - b * b
+    s = 0.0 if den < 1e-18 else float(np.clip((b * e - c * d) / den, 0.0, 1.0))
+    t = float(np.clip((b * s + e) / c, 0.0, 1.0)) if c > 0 else 0.0
+    s = float(np.clip((b * t - d) / a, 0.0, 1.0)) if a > 0 else 0.0
+    return float(np.linalg.norm(p0 + s * u - (q0 + t * v)))
+
+
+@dataclass
+class Obstacle:
+    name: str
+    clearance_m: float
+    obj: object  # fcl.CollisionObject over a BVHModel
+
+
+class NeedleChecker:
+    """Clearance of needle shafts to forbidden structures (python-fcl BVH distance queries, cached)."""
+
+    def __init__(self, structures, radius_m: float, safety_m: float = 0.0):
+        import fcl
+
+        self.radius_m = float(radius_m)
+        self.safety_m = float(safety_m)
+        self.obstacles: list[Obstacle] = []
+        for s in structures:
+            bvh = fcl.BVHModel()
+            bvh.beginModel(len(s.mesh.vertices), len(s.mesh.faces))
+            bvh.addSubModel(np.asarray(s.mesh.vertices, float), np.asarray(s.mesh.faces, np.int32))
+            bvh.endModel()
+            self.obstacles.append(Obstacle(s.name, float(s.clearance_m), fcl.CollisionObject(bvh, fcl.Transform())))
+        self._cache: dict = {}
+        self.queries = 0
+
+    def distances_m(self, entry_m: np.ndarray, tip_m: np.ndarray) -> dict[str, float]:
+        """Shaft-surface to structure-surface distance per obstacle (0 when they touch)."""
+        import fcl
+
+        key = (tuple(np.round(np.asarray(entry_m) / DISTANCE_CACHE_ROUND_M).astype(np.int64)),
+               tuple(np.round(np.asarray(tip_m) / DISTANCE_CACHE_ROUND_M).astype(np.int64)))
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        cap = capsule_object(entry_m, tip_m, self.radius_m)
+        out = {}
+        for ob in self.obstacles:
+            self.queries += 1
+            res = fcl.DistanceResult()
+            d = fcl.distance(cap, ob.obj, fcl.DistanceRequest(), res)
+            out[ob.name] = max(float(d), 0.0)
+        self._cache[key] = out
+        return out
+
+    def blocking(self, entry_m: np.ndarray, tip_m: np.ndarray) -> str | None:
+        """Name of the first forbidden structure the shaft comes too close to, or None when admissible."""
+        if not self.obstacles:
+            return None
+        d = self.distances_m(entry_m, tip_m)
+        for ob in self.obstacles:
+            if d[ob.name] < ob.clearance_m + self.safety_m:
+                return ob.name
+        return None
+
+    def shafts_apart_m(self, e0, t0, e1, t1) -> float:
+        """Surface-to-surface distance of two shafts (axis distance minus both radii)."""
+        return segment_distance(np.asarray(e0), np.asarray(t0), np.asarray(e1), np.asarray(t1)) - 2 * self.radius_m

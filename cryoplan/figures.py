@@ -1,0 +1,132 @@
+"""``overview.png``: three orthogonal sections through the tumour centre and a 3D view (matplotlib Agg).
+
+Sections show the tumour, forbidden structures and organs (cut outlines), the iceball union (filled
+contour of the exact ellipsoids in the plane), the needles and the insertion-grid holes projected
+onto the plane. Everything is drawn in RAS millimetres.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from cryoplan import constants
+
+log = logging.getLogger(__name__)
+
+VIEWS = (("axial (S-I)", 2, (0, 1), ("R", "A")), ("coronal (A-P)", 1, (0, 2), ("R", "S")),
+         ("sagittal (R-L)", 0, (1, 2), ("A", "S")))
+MAX_3D_FACES = 3000
+"""Faces drawn per structure in the 3D view (decimated by stride: matplotlib's 3D is slow)."""
+COLORS = {"tumor": "#b5651d", "forbidden": "#d62728", "organ": "#7f7f7f", "iceball": "#1f77b4", "needle": "#111111"}
+
+
+def _section_segments(mesh_mm, axis: int, value: float):
+    import trimesh
+
+    normal = np.zeros(3)
+    normal[axis] = 1.0
+    origin = np.zeros(3)
+    origin[axis] = value
+    try:
+        lines = trimesh.intersections.mesh_plane(mesh_mm, normal, origin)
+    except Exception:  # noqa: BLE001 - a plane missing the mesh raises in some trimesh versions
+        return np.zeros((0, 2, 3))
+    return np.asarray(lines)
+
+
+def _union_level(points_mm: np.ndarray, plan) -> np.ndarray:
+    """min over iceballs of sqrt(quadratic form): <= 1 inside the union."""
+    best = np.full(len(points_mm), np.inf)
+    for n in plan.needles:
+        ib = n.iceball
+        a, _, c = ib.semi_axes_mm
+        q = points_mm - np.asarray(ib.center_ras_mm)
+        t = q @ np.asarray(ib.axis)
+        r2 = np.einsum("ij,ij->i", q, q) - t * t
+        best = np.minimum(best, np.sqrt(np.maximum(r2 / a**2 + t * t / c**2, 0)))
+    return best
+
+
+def render_overview(path: Path, case, anatomy, plan, title: str | None = None) -> None:
+    """Write the overview figure to ``path`` (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+
+    to_mm = 1.0 / constants.MM
+    tumor = anatomy.target.mesh.copy()
+    tumor.apply_scale(to_mm)
+    center = tumor.centroid
+    others = []
+    for s in (*anatomy.forbidden, *anatomy.organs):
+        m = s.mesh.copy()
+        m.apply_scale(to_mm)
+        others.append((s, m))
+    entries = np.array([n.entry_ras_mm for n in plan.needles]) if plan and plan.needles else np.zeros((0, 3))
+    tips = np.array([n.tip_ras_mm for n in plan.needles]) if plan and plan.needles else np.zeros((0, 3))
+    holes = case.insertion_grid.holes_ras_m().reshape(-1, 3) * to_mm
+    lo = np.minimum(tumor.bounds[0] - 40, entries.min(0) - 10 if len(entries) else tumor.bounds[0] - 40)
+    hi = np.maximum(tumor.bounds[1] + 40, entries.max(0) + 10 if len(entries) else tumor.bounds[1] + 40)
+
+    fig = plt.figure(figsize=(13, 10), dpi=90)
+    for k, (name, cut, (i, j), (li, lj)) in enumerate(VIEWS):
+        ax = fig.add_subplot(2, 2, k + 1)
+        if plan is not None and plan.needles:
+            gi = np.linspace(lo[i], hi[i], 220)
+            gj = np.linspace(lo[j], hi[j], 220)
+            G = np.zeros((len(gj), len(gi), 3))
+            G[..., i] = gi[None, :]
+            G[..., j] = gj[:, None]
+            G[..., cut] = center[cut]
+            lev = _union_level(G.reshape(-1, 3), plan).reshape(len(gj), len(gi))
+            ax.contourf(gi, gj, lev, levels=[0, 1], colors=[COLORS["iceball"]], alpha=0.35)
+            ax.contour(gi, gj, lev, levels=[1], colors=[COLORS["iceball"]], linewidths=1)
+        for mesh, color, lw in [(tumor, COLORS["tumor"], 2.0)] + [
+                (m, COLORS["forbidden"] if s.role == "forbidden" else COLORS["organ"], 1.2) for s, m in others]:
+            segs = _section_segments(mesh, cut, center[cut])
+            if len(segs):
+                ax.add_collection(LineCollection(segs[:, :, [i, j]], colors=color, linewidths=lw))
+        if len(entries):
+            ax.add_collection(LineCollection(np.stack([entries[:, [i, j]], tips[:, [i, j]]], axis=1),
+                                             colors=COLORS["needle"], linewidths=1.2))
+            ax.plot(tips[:, i], tips[:, j], "k.", ms=4)
+        ax.plot(holes[:, i], holes[:, j], ",", color="#2ca02c")
+        ax.set_xlim(lo[i], hi[i])
+        ax.set_ylim(lo[j], hi[j])
+        ax.set_aspect("equal")
+        ax.set_title(f"{name} section at {'RAS'[cut]} = {center[cut]:.1f} mm", fontsize=9)
+        ax.set_xlabel(f"{li} (mm)")
+        ax.set_ylabel(f"{lj} (mm)")
+    ax = fig.add_subplot(2, 2, 4, projection="3d")
+    def tri(mesh, color, alpha):
+        f = np.asarray(mesh.faces)
+        if len(f) > MAX_3D_FACES:
+            f = f[:: int(np.ceil(len(f) / MAX_3D_FACES))]
+        v = np.asarray(mesh.vertices)
+        ax.plot_trisurf(v[:, 0], v[:, 1], v[:, 2], triangles=f, color=color, alpha=alpha, linewidth=0)
+    tri(tumor, COLORS["tumor"], 0.8)
+    for s, m in others:
+        if s.role == "forbidden":
+            mm = m.slice_plane(lo, [1, 0, 0]).slice_plane(hi, [-1, 0, 0]) if len(m.faces) else m
+            if len(mm.faces):
+                tri(mm, COLORS["forbidden"], 0.3)
+    if plan is not None and plan.needles:
+        from cryoplan.iceballs_mesh import iceball_union_mesh
+
+        tri(iceball_union_mesh(plan, segments=24), COLORS["iceball"], 0.2)
+        for e, t in zip(entries, tips):
+            ax.plot(*np.stack([e, t]).T, color=COLORS["needle"], lw=1.2)
+    ax.scatter(holes[:, 0], holes[:, 1], holes[:, 2], s=1, color="#2ca02c")
+    ax.set_xlabel("R (mm)")
+    ax.set_ylabel("A (mm)")
+    ax.set_zlabel("S (mm)")
+    ax.set_title("3D view", fontsize=9)
+    fig.suptitle(title or f"{case.case_id}: {len(plan.needles) if plan else 0} needles", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

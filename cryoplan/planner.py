@@ -1,0 +1,306 @@
+"""``plan_case``: plan the cryoprobes of a case with the thesis planner or the baseline.
+
+The planner's own decisions use only ``cryoplan.problem``/``thesis``/``baseline`` (its defect points,
+python-fcl clearances); every plan it returns has then been passed through the independent verifier
+(``cryoplan.verify.verify_plan``), whose metrics are the ones stored in ``plan.metrics``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from cryoplan import constants
+from cryoplan.anatomy import Anatomy, load_anatomy
+from cryoplan.case import CryoCase, generator_stamp
+from cryoplan.collision import NeedleChecker
+from cryoplan.errors import IsurError
+from cryoplan.plan import CryoPlan, Provenance, needle_from_entry_tip
+from cryoplan.version import isur_version
+
+log = logging.getLogger(__name__)
+
+PLANNERS = ("thesis", "baseline")
+
+DEFAULT_PARAMS: dict[str, Any] = {
+    # defect discretisation
+    "defect_spacing_mm": 1.5,  # planning grid of defect points (tumour, shell, surroundings)
+    "coverage_safety_mm": 1.0,  # the planning target is tumour + target_margin + this (grid discretisation)
+    "coverage_safety_step_mm": 0.5,  # added to the safety when the planner's own fine check finds a gap
+    "coverage_retries": 2,
+    "fine_check_spacing_mm": 0.5,  # the planner's own final coverage check (the verifier also uses 0.5 mm)
+    "clearance_safety_mm": 0.25,  # added to each forbidden structure's clearance
+    "separation_safety_mm": 0.25,  # added to min_needle_separation_mm
+    # force-field weights W_i (thesis eq. 4.1): > 0 attract, < 0 repel
+    "w_T_E": -0.2,
+    "w_T_C": -0.05,
+    "w_I_I": -0.02,
+    "w_T_I": 4.0,  # coverage is mandatory: one uncovered target point weighs as much as 80 frozen shell points
+    "w_T_S": 4.0,
+    "objective": "weighted",  # "weighted": f = sum |W_i| N_i; "thesis": f = |sum W_i N_i| (eq. 4.2 as printed)
+    # phase 1
+    "initial_packing_efficiency": 0.5,  # fraction of an iceball's volume counted as useful when estimating n
+    "initial_extent_overlap": 0.85,  # fraction of an iceball's extent counted when tiling the target's extents
+    "circle_radius_fraction": 1.0,  # of the inscribed circle's radius (1.0 = the thesis's inscribed circle)
+    # phase 2
+    "bubble_iterations": 200,
+    "bubble_step": 0.05,  # step per iteration, in units of the transverse semi-axis per unit force
+    "bubble_overlap_ratio": 0.7,  # rest distance / sum of the two bubbles' radii along their joining line
+    # phase 3
+    "ff_step_mm_per_mm2": 0.05,  # displacement (mm) per unit of W d^2 (d in mm)
+    "ff_max_step_mm": 4.0,
+    "ff_min_step_mm": 0.25,
+    "ff_max_sweeps": 60,
+    "orientation_worth_fraction": 0.25,  # uncovered target fraction above which phase 4 is skipped for n + 1
+    # phase 4
+    "hole_candidates": 60,  # admissible holes tried per needle, in order of rotation angle
+    "relocate_step_mm": 2.0,
+    "relocate_shells": 6,
+    "relocate_holes": 6,  # holes tried per relocation candidate
+    "rotation_max_iters": 30,
+    "rotation_regions": 3,
+    "rotation_candidates": 12,
+    # phase 5
+    "add_translate_step_mm": 1.0,
+    "add_translate_max_steps": 30,
+    "max_added": 2,
+    # beyond the thesis
+    "prune_redundant": True,
+    # baseline
+    "baseline_restarts": 12,
+    "baseline_candidates": 24,
+}
+
+
+class ParameterError(IsurError, ValueError):
+    """A --param key or value the planner does not accept."""
+
+    exit_code = 2
+
+
+def resolve_params(params: dict | None) -> dict:
+    """Defaults overridden by ``params``; values are coerced to the default's type."""
+    out = dict(DEFAULT_PARAMS)
+    for k, v in (params or {}).items():
+        if k not in DEFAULT_PARAMS:
+            raise ParameterError(f"--param {k}: unknown planner parameter (known: {', '.join(sorted(DEFAULT_PARAMS))})")
+        d = DEFAULT_PARAMS[k]
+        try:
+            if isinstance(d, bool):
+                if isinstance(v, str):
+                    if v.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                        raise ValueError(v)
+                    v = v.lower() in ("true", "1", "yes")
+                out[k] = bool(v)
+            elif isinstance(d, int):
+                out[k] = int(v)
+            elif isinstance(d, float):
+                out[k] = float(v)
+                if not np.isfinite(out[k]):
+                    raise ValueError(v)
+            else:
+                out[k] = str(v)
+        except (TypeError, ValueError):
+            raise ParameterError(f"--param {k}={v}: expected a {type(d).__name__}") from None
+    if out["objective"] not in ("weighted", "thesis"):
+        raise ParameterError(f"--param objective={out['objective']}: expected 'weighted' or 'thesis'")
+    if out["defect_spacing_mm"] <= 0.2 or out["fine_check_spacing_mm"] <= 0.1:
+        raise ParameterError("--param defect_spacing_mm must exceed 0.2 and fine_check_spacing_mm 0.1")
+    return out
+
+
+@dataclass
+class PlanOutcome:
+    plan: CryoPlan | None
+    feasible: bool
+    diagnostics: dict = field(default_factory=dict)
+    report_md: str = ""
+    verify: Any = None  # the VerifyReport of the emitted plan
+    rejected_plan: CryoPlan | None = None  # a plan the verifier refused (for the diagnostic report only)
+
+
+def build_problem(case: CryoCase, anatomy: Anatomy, params: dict, safety_mm: float):
+    from cryoplan.defects import build_defect_field
+    from cryoplan.problem import Problem
+
+    MM = constants.MM
+    ice = case.cryoprobe.iceball
+    cons = case.constraints
+    grid = case.insertion_grid
+    holes = grid.holes_ras_m()
+    ii, jj = np.meshgrid(np.arange(grid.n_u), np.arange(grid.n_v), indexing="ij")
+    hole_ij = np.stack([ii.ravel(), jj.ravel()], axis=1)
+    forb = {tuple(h) for h in grid.forbidden_holes}
+    allowed = np.array([tuple(h) not in forb for h in hole_ij.tolist()])
+    a, c = ice.diameter_mm / 2 * MM, ice.length_mm / 2 * MM
+    field = build_defect_field(
+        anatomy.target.mesh, grow_m=(cons.target_margin_mm + safety_mm) * MM, shell_m=cons.healthy_shell_mm * MM,
+        reach_m=max(a, c), spacing_m=params["defect_spacing_mm"] * MM,
+    )
+    checker = NeedleChecker(anatomy.forbidden, case.cryoprobe.needle_diameter_mm / 2 * MM,
+                            safety_m=params["clearance_safety_mm"] * MM)
+    weights = {k: float(params[f"w_{k}"]) for k in ("T_E", "T_C", "I_I", "T_I", "T_S")}
+    return Problem(
+        a_m=a, c_m=c, offset_m=ice.center_offset_from_tip_mm * MM,
+        needle_length_m=case.cryoprobe.needle_length_mm * MM, radius_m=case.cryoprobe.needle_diameter_mm / 2 * MM,
+        holes_m=holes.reshape(-1, 3), hole_ij=hole_ij, hole_allowed=allowed, grid_normal=grid.normal_ras(),
+        checker=checker, field=field, max_angle_rad=np.radians(cons.max_inter_needle_angle_deg),
+        min_sep_m=(cons.min_needle_separation_mm + params["separation_safety_mm"]) * MM,
+        max_probes=cons.max_probes, weights=weights, objective=params["objective"],
+    )
+
+
+def input_hashes(case: CryoCase) -> dict[str, str]:
+    """sha256 of case.yaml and every file it names, keyed by path relative to the case folder."""
+    out = {}
+    files = [case.case_file.name, case.target.source.path, case.skin.source.path, *(s.source.path for s in case.anatomy)]
+    for rel in sorted(set(files)):
+        p = case.resolve(rel) if rel != case.case_file.name else case.case_file
+        try:
+            out[rel] = hashlib.sha256(p.read_bytes()).hexdigest()
+        except OSError:
+            out[rel] = "unreadable"
+    return out
+
+
+def _fine_uncovered(anatomy: Anatomy, case: CryoCase, centers, axes, problem, params) -> int:
+    from cryoplan.defects import ellipsoid_inside, target_fine_points
+
+    pts = target_fine_points(anatomy.target.mesh, case.constraints.target_margin_mm * constants.MM,
+                             params["fine_check_spacing_mm"] * constants.MM)
+    inside = np.zeros(len(pts), bool)
+    for c, u in zip(centers, axes):
+        inside |= ellipsoid_inside(pts, c, u, problem.a_m, problem.c_m)
+    return int((~inside).sum())
+
+
+def _blocking(problem, attempts, case) -> tuple[str, dict]:
+    """Name the constraint that blocks a plan (for the diagnostic report)."""
+    from cryoplan.problem import Evaluator
+
+    ev = Evaluator(problem, np.zeros((0, 3)), np.zeros((0, 3)))
+    tidx = np.flatnonzero(ev.target)
+    sample = tidx[np.linspace(0, len(tidx) - 1, min(60, len(tidx))).astype(int)]
+    reasons: dict[str, int] = {}
+    reachable = 0
+    for i in sample:
+        c = ev.points[i]
+        ok = False
+        for h in range(len(problem.holes_m)):
+            why = problem.needle_ok(c, h)
+            if why is None:
+                ok = True
+                break
+            reasons[why] = reasons.get(why, 0) + 1
+        reachable += ok
+    details = {"reachable_target_fraction": reachable / max(len(sample), 1), "needle_rejections": reasons,
+               "search_rejections": dict(sorted(problem.rejections.items()))}
+    if reachable == 0:
+        top = max(sorted(reasons), key=lambda k: reasons[k]) if reasons else "insertion_grid"
+        return top, details
+    if not attempts or max(a.evaluator.n for a in attempts) >= case.constraints.max_probes:
+        return "max_probes", details
+    pair = {k: v for k, v in problem.rejections.items() if k in ("inter_needle_angle", "needle_separation")}
+    if pair:
+        return max(sorted(pair), key=lambda k: pair[k]), details
+    if reachable < len(sample):
+        top = max(sorted(reasons), key=lambda k: reasons[k]) if reasons else "coverage"
+        return top, details
+    return "coverage", details
+
+
+def _make_plan(case, problem, centers, holes, planner, params, seed, runtime_s, hashes) -> CryoPlan:
+    rows = []
+    for c, h in zip(centers, holes):
+        e, t, _ = problem.needle(np.asarray(c), int(h))
+        rows.append((tuple(problem.hole_ij[int(h)].tolist()), tuple(np.round(c, 9).tolist()), e, t))
+    rows.sort(key=lambda r: (r[0], r[1]))
+    needles = [needle_from_entry_tip(i, e, t, case.cryoprobe.iceball, grid_hole=ij) for i, (ij, _, e, t) in enumerate(rows)]
+    prov = Provenance(input_hashes=hashes, isur_version=isur_version(),
+                      parameters={"planner": planner, **params}, seed=int(seed), runtime_s=runtime_s)
+    return CryoPlan(case_id=case.case_id, planner=planner, generator=generator_stamp(), needles=needles, provenance=prov)
+
+
+def plan_case(case: CryoCase, anatomy: Anatomy | None = None, *, planner: str = "thesis", params: dict | None = None,
+              seed: int = 0, progress: Callable[[str], None] | None = None) -> PlanOutcome:
+    """Plan the probes of ``case``. Never raises for infeasibility: see ``outcome.feasible``/``diagnostics``."""
+    from cryoplan.baseline import plan_baseline
+    from cryoplan.report import render_report
+    from cryoplan.thesis import plan_thesis, refine
+    from cryoplan.verify import verify_plan
+
+    if planner not in PLANNERS:
+        raise ParameterError(f"--planner {planner}: unknown planner (choose from {', '.join(PLANNERS)})")
+    p = resolve_params(params)
+    t0 = time.perf_counter()
+    if anatomy is None:
+        anatomy = load_anatomy(case)
+    timings: dict[str, float] = {"load_anatomy_s": time.perf_counter() - t0}
+    hashes = input_hashes(case)
+    safety = p["coverage_safety_mm"]
+    result = None
+    problem = None
+    attempts: list = []
+    diag: dict[str, Any] = {"planner": planner, "case_id": case.case_id, "passes": []}
+    for retry in range(int(p["coverage_retries"]) + 1):
+        t1 = time.perf_counter()
+        problem = build_problem(case, anatomy, p, safety)
+        timings[f"defect_field_s[{retry}]"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        if planner == "thesis":
+            att = None
+            if result is not None:  # warm start from the previous pass's plan
+                att = refine(problem, result[0].centers, result[1], p)
+                attempts = [att]
+                if not att.complete:
+                    att = None
+            if att is None:
+                att, attempts = plan_thesis(problem, p, progress)
+            result = None if att is None else (att.evaluator, att.holes)
+            diag["passes"].append({"safety_mm": safety, "attempts": [
+                {"n_initial": a.history[0]["n"], "n_final": a.evaluator.n, "complete": a.complete,
+                 "phases": a.history} for a in attempts]})
+        else:
+            result = plan_baseline(problem, p, seed, progress)
+            diag["passes"].append({"safety_mm": safety, "complete": result is not None})
+        timings[f"search_s[{retry}]"] = time.perf_counter() - t1
+        if result is None:
+            break
+        ev, holes = result
+        t1 = time.perf_counter()
+        gaps = _fine_uncovered(anatomy, case, ev.centers, ev.axes, problem, p)
+        timings[f"fine_check_s[{retry}]"] = time.perf_counter() - t1
+        diag["passes"][-1]["fine_uncovered_points"] = gaps
+        if gaps == 0:
+            break
+        safety += p["coverage_safety_step_mm"]
+        if retry == int(p["coverage_retries"]):
+            result = None
+    diag["fcl_queries"] = problem.checker.queries if problem is not None else 0
+    if result is None:
+        blocking, details = _blocking(problem, attempts, case)
+        diag.update({"blocking": blocking, **details, "timings_s": timings})
+        msg = f"no admissible plan: blocked by {blocking}"
+        diag["message"] = msg
+        out = PlanOutcome(None, False, diag)
+        out.report_md = render_report(case, None, diag, None)
+        return out
+    ev, holes = result
+    runtime = time.perf_counter() - t0
+    plan = _make_plan(case, problem, ev.centers, holes, planner, p, seed, round(runtime, 3), hashes)
+    t1 = time.perf_counter()
+    rep = verify_plan(case, anatomy, plan)
+    timings["verify_s"] = time.perf_counter() - t1
+    plan = plan.model_copy(update={"metrics": rep.as_metrics()})
+    diag.update({"timings_s": timings, "violations": list(rep.violations), "verify_details": rep.details})
+    if not rep.ok:
+        diag["blocking"] = rep.violations[0]
+        diag["message"] = f"the independent verifier rejected the plan: {', '.join(rep.violations)}"
+    out = PlanOutcome(plan if rep.ok else None, rep.ok, diag, verify=rep, rejected_plan=None if rep.ok else plan)
+    out.report_md = render_report(case, plan, diag, rep)
+    return out

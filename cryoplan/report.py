@@ -1,0 +1,51 @@
+"""``report.md``: a short human-readable summary of a planning run (metrics, needles, or why it failed)."""
+
+from __future__ import annotations
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, dict):
+        return ", ".join(f"{k}: {_fmt(x)}" for k, x in sorted(v.items()))
+    if isinstance(v, list):
+        return ", ".join(str(x) for x in v) or "none"
+    return str(v)
+
+
+def render_report(case, plan, diag: dict, verify) -> str:
+    lines = [f"# Cryoablation plan: {case.case_id}", ""]
+    lines.append(f"Planner: `{diag.get('planner')}`.")
+    c = case.constraints
+    lines.append(
+        f"Constraints: margin {c.target_margin_mm:g} mm, healthy shell {c.healthy_shell_mm:g} mm, "
+        f"max inter-needle angle {c.max_inter_needle_angle_deg:g} deg, min shaft separation "
+        f"{c.min_needle_separation_mm:g} mm, at most {c.max_probes} probes."
+    )
+    lines.append("")
+    if plan is None or verify is None or not verify.ok:
+        lines += ["## Result: no admissible plan", "",
+                  f"Blocking constraint: **{diag.get('blocking', 'unknown')}**", "",
+                  diag.get("message", ""), ""]
+        for key in ("reachable_target_fraction", "needle_rejections", "search_rejections", "violations"):
+            if key in diag:
+                lines.append(f"- {key}: {_fmt(diag[key])}")
+        lines.append("")
+    if plan is not None and plan.metrics is not None:
+        m = plan.metrics
+        lines += ["## Metrics (independent verifier)", "", "| metric | value |", "|---|---|"]
+        for k, v in m.model_dump().items():
+            lines.append(f"| {k} | {_fmt(v)} |")
+        lines += ["", "## Needles (RAS mm)", "", "| # | grid hole | entry | tip | length mm |", "|---|---|---|---|---|"]
+        for n in plan.needles:
+            e, t = n.entry_ras_mm, n.tip_ras_mm
+            length = sum((a - b) ** 2 for a, b in zip(e, t)) ** 0.5
+            lines.append(f"| {n.index} | {n.grid_hole} | {', '.join(f'{x:.1f}' for x in e)} | "
+                         f"{', '.join(f'{x:.1f}' for x in t)} | {length:.1f} |")
+        lines.append("")
+    t = diag.get("timings_s")
+    if t:
+        lines += ["## Timings", "", "| step | s |", "|---|---|"] + [f"| {k} | {v:.3f} |" for k, v in t.items()] + [""]
+    return "\n".join(lines)
