@@ -434,6 +434,26 @@ def _worker_address() -> str | None:
         return None
 
 
+def _stop_taking_tasks() -> None:
+    """Tell the scheduler this worker takes no more tasks (it still serves its results), so that
+    nothing else is running on it when the runner restarts it to end the stuck thread. 'Closing
+    gracefully' rather than 'paused': the memory monitor would un-pause it."""
+    try:
+        from distributed import get_worker
+        from distributed.core import Status
+
+        worker = get_worker()
+    except (ImportError, ValueError):
+        return
+
+    def close_gracefully() -> None:
+        if worker.status == Status.running:
+            worker.status = Status.closing_gracefully
+
+    # queued on the worker's event loop before this task's result is: the scheduler hears it first
+    worker.loop.add_callback(close_gracefully)
+
+
 def one_line(text: str) -> str:
     return " ".join(str(text).split())
 
@@ -494,6 +514,7 @@ def run_task(payload: dict) -> dict:
     if th.is_alive():
         record.update(status="timeout", error=f"no result after {payload['timeout_s']:g} s (per-task timeout)",
                       restart_worker=True)
+        _stop_taking_tasks()
     elif "exc" in box:
         exc = box["exc"]
         code = getattr(exc, "exit_code", None)
