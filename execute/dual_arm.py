@@ -78,6 +78,8 @@ class AimingOperator:
     max_force_n: float = 0.6
     tremor_n: float = 0.05
     tremor_hz: float = 9.0
+    # how far ahead along the path (in s) the operator aims; 0: at the nearest point t_hat
+    lookahead_s: float = 0.0
 
 
 @dataclass
@@ -110,6 +112,9 @@ class DualArmResult:
     obstacle_radii_m: np.ndarray
     reach_time_s: dict[str, float | None] = field(default_factory=dict)
     fixture_work_j: dict[str, float] = field(default_factory=dict)
+    ended_at_goal: bool = False  # stopped because both masters reached their path ends
+    final_master_m: tuple[np.ndarray, np.ndarray] | None = None
+    final_slave_m: tuple[np.ndarray, np.ndarray] | None = None
 
     def log_rows(self, rate_hz: float = 100.0) -> list[tuple[str, int, dict[str, Any]]]:
         """Rows for /fixture/A and /fixture/B (f_ast_n, f_rotated_n, theta_rad, theta_r_rad)."""
@@ -144,11 +149,12 @@ FIXTURE_SCHEMA = {"title": "isur.FixtureForce", "type": "object",
 def run_dual_arm_teleop(scene: DualArmScene, *, rotation: bool, mode: str = "assisted", seed: int = 0,
                         duration_s: float = 4.0, dt_s: float = 0.001, pair: PairParams = PairParams(),
                         operator: AimingOperator = AimingOperator(), with_slaves: bool = True,
-                        stop_when_reached: bool = False) -> DualArmResult:
+                        stop_when_reached: bool = False, stop_at_end_m: float | None = None) -> DualArmResult:
     """Two operators drive two masters; the masters feel the fixtures; PD couples each slave.
 
     With ``stop_when_reached`` the run ends once both masters have reached their paths
-    (used by the averaged comparison to save time; the trajectories end there).
+    (used by the averaged comparison to save time; the trajectories end there). With
+    ``stop_at_end_m`` it ends once both masters are that close to the ends of their paths.
     """
     if mode not in ("assisted", "free"):
         raise ValueError(f"mode must be 'assisted' or 'free', got {mode!r}")
@@ -172,6 +178,7 @@ def run_dual_arm_teleop(scene: DualArmScene, *, rotation: bool, mode: str = "ass
     reach: list[float | None] = [None, None]
     work = [0.0, 0.0]
     last = n - 1
+    at_goal = False
     for k in range(n):
         t = k * dt_s
         if mode == "assisted":
@@ -190,7 +197,12 @@ def run_dual_arm_teleop(scene: DualArmScene, *, rotation: bool, mode: str = "ass
                 ang = fx.angle_between(v[i], -f_ast)
                 rot = fx.Rotation(f_ast, ang, ang, "off")
             f_fix = rot.f_rotated_n
-            aim = targets[i] if targets[i] is not None else x[i]
+            if targets[i] is None:
+                aim = x[i]
+            elif operator.lookahead_s > 0:
+                aim = fx.path_at(paths[i], min(s + operator.lookahead_s, 1.0))
+            else:
+                aim = targets[i]
             f_h = operator.stiffness_n_per_m * (aim - x[i]) - operator.damping_n_s_per_m * v[i]
             nh = float(np.linalg.norm(f_h))
             if nh > operator.max_force_n:
@@ -217,6 +229,10 @@ def run_dual_arm_teleop(scene: DualArmScene, *, rotation: bool, mode: str = "ass
         if stop_when_reached and all(r is not None for r in reach):
             last = k
             break
+        if stop_at_end_m is not None and all(
+                np.linalg.norm(x[i] - paths[i][-1]) < stop_at_end_m for i in range(2)):
+            last, at_goal = k, True
+            break
     sl = slice(0, last + 1)
     return DualArmResult(
         rotation=rotation, mode=mode, t_s=np.arange(last + 1) * dt_s,
@@ -227,7 +243,8 @@ def run_dual_arm_teleop(scene: DualArmScene, *, rotation: bool, mode: str = "ass
         v_a=rec["v"][0, sl], v_b=rec["v"][1, sl], s_hat=s_hat[sl], path_a_m=paths[0], path_b_m=paths[1],
         obstacle_centres_m=np.array([o.centre_m for o in obstacles]).reshape(-1, 3),
         obstacle_radii_m=np.array([o.gamma_radius_m for o in obstacles]),
-        reach_time_s={"A": reach[0], "B": reach[1]}, fixture_work_j={"A": work[0], "B": work[1]})
+        reach_time_s={"A": reach[0], "B": reach[1]}, fixture_work_j={"A": work[0], "B": work[1]},
+        ended_at_goal=at_goal, final_master_m=(x[0].copy(), x[1].copy()), final_slave_m=(xs[0].copy(), xs[1].copy()))
 
 
 # ---------------------------------------------------------------------------------------
@@ -314,21 +331,33 @@ class Pose:
     quat_xyzw: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
 
 
+_OMPL_SEEDED = False
+
+
 def plan_dual_arm_path(start: tuple[Pose, Pose], goal: tuple[Pose, Pose], obstacles: list[fx.Sphere], *,
                        bounds_m: tuple[tuple[float, float, float], tuple[float, float, float]],
                        clearance_m: float = 0.002, min_tip_separation_m: float = 0.02, seed: int = 0,
-                       time_limit_s: float = 2.0, n_waypoints: int = 60) -> tuple[np.ndarray, np.ndarray]:
+                       time_limit_s: float = 2.0, n_waypoints: int = 60,
+                       keep_above: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """RRT-Connect in SE(3) x SE(3); returns ((n, 7), (n, 7)) [x y z qx qy qz qw] waypoints.
 
     Valid: both tips at least ``clearance_m`` outside every obstacle sphere (its radius, not
-    its field), and the tips at least ``min_tip_separation_m`` apart. Raises PlanningError.
+    its field), the tips at least ``min_tip_separation_m`` apart, and, with ``keep_above`` =
+    (point, unit normal), both tips on the normal's side of that plane (the tissue surface).
+    Raises PlanningError.
     """
     from ompl import base as ob
     from ompl import geometric as og
     from ompl import util as ou
 
-    ou.RNG.setSeed(int(seed) + 1)  # OMPL refuses seed 0
-    ou.setLogLevel(ou.LogLevel.LOG_WARN) if hasattr(ou, "setLogLevel") else None
+    global _OMPL_SEEDED
+    ou.setLogLevel(ou.LOG_WARN)
+    if not _OMPL_SEEDED:
+        # OMPL's sampler seed is process-global and can be set only before its first use:
+        # the first plan of a process fixes it, so a fresh process (the CLI) is deterministic
+        # for a seed, and later plans in the same process follow from that one.
+        ou.RNG.setSeed(int(seed) + 1)  # OMPL refuses seed 0
+        _OMPL_SEEDED = True
     space = ob.CompoundStateSpace()
     for _ in range(2):
         se3 = ob.SE3StateSpace()
@@ -345,9 +374,13 @@ def plan_dual_arm_path(start: tuple[Pose, Pose], goal: tuple[Pose, Pose], obstac
         a, b_ = state[0], state[1]
         return (np.array([a.getX(), a.getY(), a.getZ()]), np.array([b_.getX(), b_.getY(), b_.getZ()]))
 
+    plane = None if keep_above is None else (np.asarray(keep_above[0], float), np.asarray(keep_above[1], float))
+
     def valid(state) -> bool:
         pa, pb = tips(state)
         if np.linalg.norm(pa - pb) < min_tip_separation_m:
+            return False
+        if plane is not None and (float((pa - plane[0]) @ plane[1]) < 0 or float((pb - plane[0]) @ plane[1]) < 0):
             return False
         if len(radii):
             if np.any(np.linalg.norm(centres - pa, axis=1) < radii):
