@@ -1,0 +1,54 @@
+"""Model-check the supervisors' statecharts with spin.
+
+``translate`` turns a sismic statechart into Promela with sismic's step
+semantics (``promela``), ``checks_for`` states the safety requirements as LTL
+over it (``properties``), ``check`` runs spin and reads trails back
+(``spin``), ``report`` writes report.json / report.md.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from execute.verify.errors import ChartError, ToolError, VerifyError
+from execute.verify.promela import FINAL, Model, load_statechart, translate, translate_file
+from execute.verify.properties import ROLES, Roles, checks_for
+from execute.verify.report import ChartReport, VerifyReport, build, chart_report, to_json, to_markdown
+from execute.verify.spin import Check, Outcome, check, simulate
+
+log = logging.getLogger(__name__)
+
+STATECHARTS = Path(__file__).resolve().parents[1] / "statecharts"
+SUPERVISORS = ("needle", "suture")
+
+__all__ = [
+    "FINAL", "ROLES", "STATECHARTS", "SUPERVISORS", "ChartError", "ChartReport", "Check", "Model", "Outcome", "Roles",
+    "ToolError", "VerifyError", "VerifyReport", "build", "chart_path", "chart_report", "check", "checks_for",
+    "load_statechart", "simulate", "to_json", "to_markdown", "translate", "translate_file", "verify_chart",
+]
+
+
+def chart_path(name: str) -> Path:
+    """The YAML of a supervisor that execute/ runs."""
+    if name not in SUPERVISORS:
+        raise ChartError(f"{name}: not a supervisor (choose from {', '.join(SUPERVISORS)})")
+    path = STATECHARTS / f"{name}.yaml"
+    if not path.is_file():
+        raise ChartError(f"{path}: supervisor statechart not found")
+    return path
+
+
+def verify_chart(name: str, path: Path | None = None, roles: Roles | None = None, *,
+                 chart=None, reachability: bool = True) -> tuple[Model, ChartReport]:
+    """Translate and check one chart (``chart``: an already-loaded, possibly modified, Statechart)."""
+    path = Path(path) if path is not None else chart_path(name)
+    if roles is None:
+        if name not in ROLES:
+            raise ChartError(f"{path}: no requirement bindings for chart {name!r} in execute.verify.properties.ROLES")
+        roles = ROLES[name]
+    if chart is None:
+        chart = load_statechart(path)
+    model = translate(chart, source=path)
+    outcomes = check(model, checks_for(model, roles, reachability=reachability))
+    return model, chart_report(name, model, outcomes, path)
