@@ -47,31 +47,23 @@ class AdmittanceParams:
 
 @dataclass(frozen=True)
 class AdmittanceState:
-    """Error-coordinate state ``e = x_ref - x_d`` and its rate (n,) float."""
+    """Error-coordinate state ``e = x_ref - x_d`` and its rate, (n,) tuples of floats."""
 
-    e_m: np.ndarray
-    v_m_per_s: np.ndarray
+    e_m: tuple[float, ...]
+    v_m_per_s: tuple[float, ...]
 
     @classmethod
     def zero(cls, n: int = 3) -> "AdmittanceState":
-        return cls(np.zeros(n), np.zeros(n))
+        return cls((0.0,) * n, (0.0,) * n)
 
 
 @dataclass(frozen=True)
 class StepInfo:
-    w_n: np.ndarray  # the variable input actually implemented
+    w_n: tuple[float, ...]  # the variable input actually implemented
     applied: bool  # False when the tank could not pay (constant behaviour)
     dissipated_j: float
     paid_j: float  # energy given by the tank (w . v_m h)
     supplied_j: float  # F_ext . v_m h, the energy supplied at the port
-
-
-def _solve(p: AdmittanceParams, s: AdmittanceState, f: np.ndarray, k_total: np.ndarray, h: float):
-    lam = np.asarray(p.inertia_kg)
-    d = np.asarray(p.damping_n_s_per_m)
-    v_mid = (2.0 * lam * s.v_m_per_s + h * (f - k_total * s.e_m)) / (2.0 * lam + h * d + 0.5 * h * h * k_total)
-    e_mid = s.e_m + 0.5 * h * v_mid
-    return v_mid, e_mid
 
 
 def admittance_step(
@@ -86,27 +78,39 @@ def admittance_step(
     """One control period of (2.26)-(2.27). Returns the new model and tank states.
 
     ``f_ext_n`` (n,) external force held over the step; ``stiffness_v_n_per_m`` (n,)
-    the variable stiffness ``K_v(t)`` (>= 0) requested for this step.
+    the variable stiffness ``K_v(t)`` (>= 0) requested for this step. Diagonal
+    matrices make the axes independent; the arithmetic is per axis on floats
+    (small numpy arrays cost more in call overhead than the maths at 1 kHz).
     """
-    f = np.asarray(f_ext_n, dtype=float)
-    kv = np.asarray(stiffness_v_n_per_m, dtype=float)
-    kc = np.asarray(params.stiffness_c_n_per_m)
-    d = np.asarray(params.damping_n_s_per_m)
     h = dt_s
-    v_mid, e_mid = _solve(params, state, f, kc + kv, h)
-    w = -kv * e_mid
-    paid = h * float(w @ v_mid)
+    lam, d, kc = params.inertia_kg, params.damping_n_s_per_m, params.stiffness_c_n_per_m
+    e0, v0 = state.e_m, state.v_m_per_s
+    f = f_ext_n.tolist() if isinstance(f_ext_n, np.ndarray) else list(f_ext_n)
+    kv = stiffness_v_n_per_m.tolist() if isinstance(stiffness_v_n_per_m, np.ndarray) else list(stiffness_v_n_per_m)
+    n = len(e0)
+
+    def solve(use_kv: bool):
+        vm, em = [0.0] * n, [0.0] * n
+        for i in range(n):
+            kt = kc[i] + (kv[i] if use_kv else 0.0)
+            vm[i] = (2.0 * lam[i] * v0[i] + h * (f[i] - kt * e0[i])) / (2.0 * lam[i] + h * d[i] + 0.5 * h * h * kt)
+            em[i] = e0[i] + 0.5 * h * vm[i]
+        return vm, em
+
+    vm, em = solve(True)
+    w = [-kv[i] * em[i] for i in range(n)]
+    paid = h * sum(w[i] * vm[i] for i in range(n))
     applied = True
     if not tank_can_pay(tank, tank_params, paid):
-        v_mid, e_mid = _solve(params, state, f, kc, h)
-        w = np.zeros_like(f)
+        vm, em = solve(False)
+        w = [0.0] * n
         paid = 0.0
         applied = False
-    dissipated = h * float(v_mid @ (d * v_mid))
-    new = AdmittanceState(e_m=state.e_m + h * v_mid, v_m_per_s=2.0 * v_mid - state.v_m_per_s)
+    dissipated = h * sum(d[i] * vm[i] * vm[i] for i in range(n))
+    supplied = h * sum(f[i] * vm[i] for i in range(n))
+    new = AdmittanceState(tuple(e0[i] + h * vm[i] for i in range(n)), tuple(2.0 * vm[i] - v0[i] for i in range(n)))
     new_tank = tank_step(tank, tank_params, dissipated, paid) if tank_params.enabled else tank
-    info = StepInfo(w_n=w, applied=applied, dissipated_j=dissipated, paid_j=paid, supplied_j=h * float(f @ v_mid))
-    return new, new_tank, info
+    return new, new_tank, StepInfo(w_n=tuple(w), applied=applied, dissipated_j=dissipated, paid_j=paid, supplied_j=supplied)
 
 
 def storage_j(
@@ -119,8 +123,9 @@ def storage_j(
     """
     lam = np.asarray(params.inertia_kg)
     kc = np.asarray(params.stiffness_c_n_per_m)
-    kin = 0.5 * float(state.v_m_per_s @ (lam * state.v_m_per_s))
+    e, v = np.asarray(state.e_m), np.asarray(state.v_m_per_s)
+    kin = 0.5 * float(v @ (lam * v))
     if tank_params.enabled:
-        return kin + 0.5 * float(state.e_m @ (kc * state.e_m)) + tank.energy_j
+        return kin + 0.5 * float(e @ (kc * e)) + tank.energy_j
     kd = kc + np.asarray(stiffness_v)
-    return kin + 0.5 * float(state.e_m @ (kd * state.e_m))
+    return kin + 0.5 * float(e @ (kd * e))

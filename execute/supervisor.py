@@ -68,11 +68,16 @@ class Supervisor:
         self._it = Interpreter(load_chart())
         self._it.context["more_needles"] = self.more_needles
         self._it.execute()
+        self._state = self._leaf()
+
+    def _leaf(self) -> str:
+        conf = self._it.configuration
+        return conf[-1] if conf else getattr(self, "_final_state", "done")
 
     @property
     def state(self) -> str:
-        conf = self._it.configuration
-        return conf[-1] if conf else "done"
+        """The active leaf state (cached: the chart only moves in ``send``)."""
+        return self._state
 
     @property
     def final(self) -> bool:
@@ -86,6 +91,10 @@ class Supervisor:
         before = self.state
         self._it.queue(event)
         steps = self._it.execute()
+        for step in steps:
+            if step.entered_states:
+                self._final_state = step.entered_states[-1]
+        self._state = self._leaf()
         out = []
         for step in steps:
             for tr in step.transitions:

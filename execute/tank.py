@@ -80,8 +80,7 @@ def tank_step(state: TankState, params: TankParams, dissipated_j: float, paid_j:
     ``paid_j``: energy delivered by the tank to the system through ``w`` (may be negative).
     """
     energy = state.energy_j + state.sigma * dissipated_j - paid_j
-    return replace(
-        state,
+    return TankState(
         energy_j=energy,
         sigma=tank_sigma(energy, params),
         stored_dissipation_j=state.stored_dissipation_j + state.sigma * dissipated_j,

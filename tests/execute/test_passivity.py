@@ -83,7 +83,7 @@ def test_constant_stiffness_needs_no_tank():
     # F = 0, K_v = const, start displaced: the tank gives nothing at steady state (end of 2.3.2).
     p = AdmittanceParams()
     tp = TankParams(initial_j=1.0)
-    s, tank = AdmittanceState(np.array([0.01, 0.0, 0.0]), np.zeros(3)), tank_init(tp)
+    s, tank = AdmittanceState((0.01, 0.0, 0.0), (0.0, 0.0, 0.0)), tank_init(tp)
     for _ in range(5000):
         s, tank, info = admittance_step(s, tank, p, tp, np.zeros(3), np.full(3, 500.0), DT)
     assert abs(s.e_m[0]) < 1e-6 and abs(info.paid_j) < 1e-12

@@ -1,0 +1,489 @@
+"""The 1 kHz control loop: supervisor, trajectory generator, controller, physics, tissue, monitors, log.
+
+Physics (execute/sim.py) advances an integer number of sub-steps per control
+period; the loop reads time from the simulation clock only. Two loops:
+
+- :class:`AdmittanceLoop`: the I-SUR robot, position controlled (x = x_ref),
+  with the tank-based variable admittance (execute/admittance.py) on the
+  needle-tip translation; orientation follows the plan.
+- :func:`run_impedance` (execute/reproduce.py builds it): the 7-DOF arm under
+  the tank-based variable impedance (execute/impedance.py).
+
+Monitors emit the supervisor's exception events (see needle.yaml).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from execute import tissue as tis
+from execute.admittance import AdmittanceParams, AdmittanceState, admittance_step
+from execute.constants import CONTROL_DT_S
+from execute.mcaplog import LOG_LEVEL_ERROR, LOG_LEVEL_INFO, McapLog, stamp
+from execute.registration import NeedleTask
+from execute.scene import NEEDLE_LENGTH_M, NEEDLE_MASS_KG
+from execute.supervisor import EVENT_REASONS, StiffnessCommand, Supervisor
+from execute.tank import TankParams, tank_init
+from execute.trajectory import Limits, Trajectory, from_waypoints, hold
+
+log = logging.getLogger(__name__)
+
+LOG_EVERY = 10  # log and record at 100 Hz (control stays at 1 kHz)
+G = 9.81
+
+TANK_SCHEMA = {
+    "title": "isur.TankState",
+    "type": "object",
+    "properties": {
+        "energy_j": {"type": "number"},
+        "sigma": {"type": "integer"},
+        "w": {"type": "array", "items": {"type": "number"}},
+        "applied": {"type": "boolean"},
+        "k_v_n_per_m": {"type": "number"},
+    },
+    "required": ["energy_j", "sigma", "w"],
+}
+SETPOINT_SCHEMA = {
+    "title": "isur.Setpoint",
+    "type": "object",
+    "properties": {
+        "x_d_m": {"type": "array", "items": {"type": "number"}},
+        "x_ref_m": {"type": "array", "items": {"type": "number"}},
+        "x_m": {"type": "array", "items": {"type": "number"}},
+    },
+    "required": ["x_d_m", "x_ref_m"],
+}
+WRENCH_SCHEMA = {
+    "title": "isur.Wrench",
+    "type": "object",
+    "properties": {
+        "force_n": {"type": "array", "items": {"type": "number"}},
+        "torque_nm": {"type": "array", "items": {"type": "number"}},
+        "valid": {"type": "boolean"},
+    },
+    "required": ["force_n", "torque_nm"],
+}
+STATE_SCHEMA = {
+    "title": "isur.SupervisorState",
+    "type": "object",
+    "properties": {"state": {"type": "string"}, "event": {"type": "string"}, "source": {"type": "string"}},
+    "required": ["state", "event"],
+}
+MONITOR_SCHEMA = {
+    "title": "isur.Monitor",
+    "type": "object",
+    "properties": {
+        "nearest_obstacle": {"type": "string"},
+        "distance_m": {"type": "number"},
+        "kinematics": {"type": "string", "enum": ["valid", "collision_risk", "out_of_workspace"]},
+        "layer": {"type": "string"},
+        "depth_m": {"type": "number"},
+    },
+    "required": ["distance_m", "kinematics"],
+}
+
+
+def register_channels(mlog: McapLog) -> None:
+    mlog.register("/controller/tank", TANK_SCHEMA)
+    mlog.register("/controller/setpoint", SETPOINT_SCHEMA)
+    mlog.register("/sensor/wrench", WRENCH_SCHEMA)
+    mlog.register("/supervisor/state", STATE_SCHEMA)
+    mlog.register("/supervisor/log", "foxglove.Log")
+    mlog.register("/monitor", MONITOR_SCHEMA)
+    mlog.register("/tool/pose", "foxglove.PoseInFrame")
+    mlog.register("/tf", "foxglove.FrameTransform")
+    mlog.register("/scene", "foxglove.SceneUpdate")
+
+
+def quat_from_dir(u: np.ndarray) -> np.ndarray:
+    """Quaternion (w, x, y, z) of R = Rz(yaw) Ry(pitch) that maps -z onto ``u``."""
+    yaw, pitch = wrist_angles(u)
+    cy, sy, cp, sp = math.cos(yaw / 2), math.sin(yaw / 2), math.cos(pitch / 2), math.sin(pitch / 2)
+    return np.array([cy * cp, -sy * sp, cy * sp, sy * cp])
+
+
+def wrist_angles(u) -> tuple[float, float]:
+    ux, uy, uz = float(u[0]), float(u[1]), float(u[2])
+    pitch = math.atan2(math.hypot(ux, uy), -uz)
+    yaw = math.atan2(-uy, -ux) if math.hypot(ux, uy) > 1e-12 else 0.0
+    return yaw, pitch
+
+
+def dirs_from_quats(q: np.ndarray) -> np.ndarray:
+    """Needle directions R(q) @ (0, 0, -1) for quaternions (k, 4) w-x-y-z."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return -np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=1)
+
+
+@dataclass
+class NeedleSite:
+    """What the world really holds along one needle's line (truth, not belief)."""
+
+    task: NeedleTask  # what the robot believes (robot frame)
+    entry_true_m: np.ndarray  # where the line meets the skin (robot frame)
+    stack: tis.TissueStack  # layers along the believed line, from the true anatomy
+    tumor_depth_range_m: tuple[float, float] | None  # depths along the line inside the tumour
+
+
+@dataclass
+class Scenario:
+    """Faults injected into a run (execute/scenarios.py builds these)."""
+
+    name: str = "nominal"
+    force_spike_n: float = 0.0  # extra axial force during penetrate
+    force_spike_at_depth_m: float = 0.02
+    force_spike_s: float = 0.05
+    bend_per_depth: float = 0.0  # lateral tip deviation seen by US per metre of depth (m/m)
+    dropout_at_depth_m: float | None = None
+    registration_error: np.ndarray | None = None  # 4x4, believed = error @ true
+
+
+@dataclass
+class Limits_:
+    force_limit_n: float = 10.0
+    bend_limit_m: float = 0.002
+    dropout_timeout_s: float = 0.02
+    proximity_every: int = 20  # control periods between distance queries
+
+
+@dataclass
+class AdmittanceLoop:
+    """Explicit-state loop for the I-SUR robot under variable admittance."""
+
+    physics: object
+    needles: list[NeedleSite]
+    stiffness: dict[str, StiffnessCommand]
+    params: AdmittanceParams = field(default_factory=AdmittanceParams)
+    tank_params: TankParams = field(default_factory=TankParams)
+    limits: Limits = field(default_factory=lambda: Limits(0.02, 0.05))
+    insert_limits: Limits = field(default_factory=lambda: Limits(0.005, 0.02))
+    home_m: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.45]))
+    needle_change_m: np.ndarray = field(default_factory=lambda: np.array([0.15, 0.0, 0.5]))
+    approach_offset_m: float = 0.03
+    contact_offset_m: float = 0.002  # contact move stops this far before the skin (then penetrate)
+    plan_path: Callable | None = None  # (start_pos, start_dir, goal_pos, goal_dir) -> waypoints or None
+    distance_fn: Callable | None = None  # (tip_m, shaft_points_m) -> (name, distance_m, clearance_m)
+    scenario: Scenario = field(default_factory=Scenario)
+    mon: Limits_ = field(default_factory=Limits_)
+    sensor_noise_n: float = 0.01  # ATI Nano17 class, 1 sigma
+    seed: int = 0
+    surgeon_delay_s: float = 2.0
+    mlog: McapLog | None = None
+
+    def __post_init__(self):
+        self.dt = CONTROL_DT_S
+        self.sup = Supervisor(more_needles=len(self.needles) > 1)
+        self.rng = np.random.default_rng(self.seed)
+        self.adm = AdmittanceState.zero(3)
+        self.tank = tank_init(self.tank_params)
+        self.k = 0
+        self.needle_i = 0
+        self.mounted = False
+        self.kv_from, self.kv_to, self.kv_t0, self.kv_ramp = 0.0, 0.0, 0.0, 0.0
+        self.traj: Trajectory | None = None
+        self.traj_dirs = None
+        self.ti = 0
+        self.moving = False
+        self.pending: list[tuple[float, str]] = []  # (t_s, event) the surgeon will send
+        self.tstate = tis.TissueState()
+        self.f_sensor = [0.0, 0.0, 0.0]
+        self.last_sensor_t = 0.0
+        self.spike_until = -1.0
+        self.events: list[dict] = []
+        self.rec: dict[str, list] = {k: [] for k in ("t", "x_d", "x_ref", "x", "energy", "kv", "f", "state", "applied")}
+        self.phase_err: dict[str, float] = {}
+        self.phase_err_rms: dict[str, list] = {}
+        self.tips: list[dict] = []
+        self.min_distance = (None, math.inf)
+        self.tank_min = self.tank.energy_j
+        self.supplied_j = 0.0
+        self._prev_depth = None
+        self._tip = self.physics.data.site("tip")
+        self._noise = self.rng.normal(0.0, self.sensor_noise_n, (4096, 3)).tolist()
+        self.f_tissue = [0.0, 0.0, 0.0]
+        self.x_d = self.home_m.copy()
+        self.u_d = np.array([0.0, 0.0, -1.0])
+        self._set_joints(self.x_d, self.u_d, init=True)
+        self.pending.append((1.0, "start"))
+        self._enter(self.sup.state, "init")
+
+    # --- helpers --------------------------------------------------------------------------
+    def _set_joints(self, tip, u, init=False):
+        yaw, pitch = wrist_angles(u)
+        L = NEEDLE_LENGTH_M
+        ctrl = self.physics.data.ctrl
+        c = (tip[0] - L * u[0], tip[1] - L * u[1], tip[2] - L * u[2])
+        ctrl[0], ctrl[1], ctrl[2], ctrl[3], ctrl[4] = c[0], c[1], c[2], yaw, pitch
+        if init:
+            d = self.physics.data
+            for name, v in zip(("macro_x", "macro_y", "macro_z", "wrist_yaw", "wrist_pitch"), ctrl[:5]):
+                d.joint(name).qpos[0] = v
+            self.physics.forward()
+
+    @property
+    def t(self) -> float:
+        return self.physics.data.time
+
+    def _current(self) -> NeedleSite:
+        return self.needles[min(self.needle_i, len(self.needles) - 1)]
+
+    def _log_state(self, event, source, target, level=LOG_LEVEL_INFO, why=""):
+        t_ns = self.physics.time_ns
+        rec = {"t_s": round(self.t, 6), "event": event, "from": source, "to": target}
+        if why:
+            rec["reason"] = why
+        self.events.append(rec)
+        if self.mlog:
+            self.mlog.write("/supervisor/state", t_ns, {"state": target, "event": event, "source": source})
+            msg = f"{source} -> {target} on {event}" + (f": {why}" if why else "")
+            self.mlog.write(
+                "/supervisor/log",
+                t_ns,
+                {"timestamp": stamp(t_ns), "level": level, "message": msg, "name": "supervisor", "file": "needle.yaml", "line": 0},
+            )
+
+    def send(self, event: str, why: str = "") -> None:
+        trs = self.sup.send(event, self.t)
+        for tr in trs:
+            level = LOG_LEVEL_ERROR if tr.target == "exception" else LOG_LEVEL_INFO
+            self._log_state(event, tr.source, tr.target, level, why or EVENT_REASONS.get(event, ""))
+            self._enter(tr.target, event)
+
+    def _start_move(self, waypoints, dirs, lim):
+        quats = np.array([quat_from_dir(u) for u in dirs])
+        self.traj = from_waypoints(waypoints, self.dt, lim, quats, min_rot_s=1.0)
+        self.traj_dirs = dirs_from_quats(self.traj.quat_wxyz)
+        self.ti = 0
+        self.moving = True
+
+    def _hold(self):
+        self.traj = hold(self.x_d, quat_from_dir(self.u_d), 0.0, self.dt)
+        self.traj_dirs = np.tile(self.u_d, (self.traj.n, 1))
+        self.ti = 0
+        self.moving = False
+
+    def _set_stiffness(self, state):
+        cmd = self.stiffness.get(state)
+        if cmd is None:
+            return
+        self.kv_from = self._kv_now()
+        self.kv_to, self.kv_t0, self.kv_ramp = cmd.k_v_n_per_m, self.t, cmd.ramp_s
+
+    def _kv_now(self) -> float:
+        if self.kv_ramp <= 0 or self.t >= self.kv_t0 + self.kv_ramp:
+            return self.kv_to
+        return self.kv_from + (self.kv_to - self.kv_from) * (self.t - self.kv_t0) / self.kv_ramp
+
+    def _enter(self, state, event):
+        """What each state means for the robot (the chart itself is data)."""
+        self._set_stiffness(state)
+        site = self._current()
+        task = site.task
+        if state == "move_to_needle_change":
+            self.mounted = False
+            self._plan_and_move(self.needle_change_m, np.array([0.0, 0.0, -1.0]))
+        elif state == "wait_mount":
+            self._hold()
+            self.pending.append((self.t + self.surgeon_delay_s, "needle_mounted"))
+        elif state == "approach":
+            self.mounted = True
+            self.tstate = tis.TissueState()
+            self._prev_depth = None
+            goal = task.entry_robot_m - self.approach_offset_m * task.direction_robot
+            self._plan_and_move(goal, task.direction_robot)
+        elif state == "contact":
+            goal = task.entry_robot_m - self.contact_offset_m * task.direction_robot
+            self._start_move([self.x_d, goal], [task.direction_robot] * 2, self.insert_limits)
+        elif state == "penetrate":
+            self._start_move([self.x_d, task.tip_robot_m], [task.direction_robot] * 2, self.insert_limits)
+        elif state == "stopped":
+            self._hold()
+            self._record_tip()
+            if self.needle_i + 1 < len(self.needles):
+                self.sup.set_flag("more_needles", self.needle_i + 2 < len(self.needles))
+            self.pending.append((self.t + self.surgeon_delay_s, "needle_released"))
+        elif state in ("exception", "teleoperated", "home", "done", "aborted"):
+            self._hold()
+        if event == "needle_released":
+            self.needle_i += 1
+            self.mounted = False
+            self.tstate = tis.TissueState()
+
+    def _plan_and_move(self, goal, goal_dir):
+        start = self.x_d.copy()
+        if self.plan_path is not None:
+            path = self.plan_path(start, self.u_d, goal, goal_dir)
+            if path is None:
+                self.pending.append((self.t, "plan_failed"))
+                self._hold()
+                return
+            pts, dirs = path
+        else:
+            pts, dirs = [start, goal], [self.u_d, goal_dir]
+        self._start_move(pts, dirs, self.limits)
+
+    def _record_tip(self):
+        site = self._current()
+        tip = self.physics.site_pos("tip")
+        err = float(np.linalg.norm(tip - site.task.tip_robot_m))
+        self.tips.append({"needle": site.task.index, "tip_error_mm": round(err * 1e3, 4), "tip_robot_m": tip.round(6).tolist()})
+
+    # --- the period -----------------------------------------------------------------------
+    def step(self) -> None:
+        """One control period. Hot path: arithmetic on 3-lists of floats (numpy's call
+        overhead on 3-vectors would dominate the period)."""
+        dt = self.dt
+        t = self.physics.data.time
+        while self.pending and self.pending[0][0] <= t + 1e-12:
+            _, ev = self.pending.pop(0)
+            self.send(ev)
+        state = self.sup.state
+        # trajectory generator
+        traj = self.traj
+        i = min(self.ti, traj.n - 1)
+        x_d, u = traj.pos_m[i], self.traj_dirs[i]
+        self.ti += 1
+        self.x_d, self.u_d = x_d, u
+        ux, uy, uz = u.tolist()
+        # sensor: tissue + needle weight (tared before the mount) + noise; dropout scenario
+        sc = self.scenario
+        site = self._current()
+        depth = self._prev_depth if (self.mounted and self._prev_depth is not None) else -1.0
+        dropped = sc.dropout_at_depth_m is not None and self.mounted and depth >= sc.dropout_at_depth_m
+        if not dropped:
+            nz = self._noise[self.k % len(self._noise)]
+            ft = self.f_tissue
+            f = [ft[0] + nz[0], ft[1] + nz[1], ft[2] + nz[2] - (NEEDLE_MASS_KG * G if self.mounted else 0.0)]
+            self.f_sensor = f
+            self.last_sensor_t = t
+        elif t - self.last_sensor_t > self.mon.dropout_timeout_s and state not in ("exception", "done", "aborted"):
+            self.send("sensor_dropout", f"no F/T sample for {1e3 * (t - self.last_sensor_t):.0f} ms")
+        # admittance: F_ext is the force the environment applies to the tool, as sensed
+        kv = self._kv_now()
+        frozen = self.sup.state in ("exception", "done", "aborted") or dropped
+        f_model = (0.0, 0.0, 0.0) if dropped else self.f_sensor
+        self.adm, self.tank, info = admittance_step(self.adm, self.tank, self.params, self.tank_params, f_model, (kv, kv, kv), dt)
+        self.supplied_j += info.supplied_j
+        e = self.adm.e_m
+        xd = x_d.tolist()
+        x_ref = [xd[0] + e[0], xd[1] + e[1], xd[2] + e[2]]
+        if frozen:  # safe state: hold where the tool is, no new motion
+            x_ref = self._frozen_ref
+        else:
+            self._frozen_ref = x_ref
+        self._set_joints(x_ref, (ux, uy, uz))
+        # physics
+        self.physics.step()
+        tip = self._tip.xpos.tolist()
+        # tissue
+        if self.mounted:
+            en = site.entry_true_m
+            dx, dy, dz = tip[0] - en[0], tip[1] - en[1], tip[2] - en[2]
+            depth = dx * ux + dy * uy + dz * uz
+            lat = np.array([dx - depth * ux, dy - depth * uy, dz - depth * uz])
+            speed = (depth - self._prev_depth) / dt if self._prev_depth is not None else 0.0
+            self._prev_depth = depth
+            fa, self.tstate = tis.axial_force(site.stack, self.tstate, depth, speed)
+            fl = tis.lateral_force(site.stack, self.tstate, depth, lat).tolist() if self.tstate.n_punctured else (0.0, 0.0, 0.0)
+            if sc.force_spike_n and self.spike_until < 0 and state == "penetrate" and depth >= sc.force_spike_at_depth_m:
+                self.spike_until = t + sc.force_spike_s
+            if self.spike_until > t:
+                fa -= sc.force_spike_n
+            ft = [fa * ux + fl[0], fa * uy + fl[1], fa * uz + fl[2]]
+            self.f_tissue = ft
+            self.physics.apply_force_at_site("needle", "tip", ft)
+            # monitors: force, bending (US sees the tip), tumour miss at the end of penetrate
+            if state == "penetrate":
+                fs = self.f_sensor
+                fnorm = math.sqrt(fs[0] * fs[0] + fs[1] * fs[1] + fs[2] * fs[2])
+                if fnorm > self.mon.force_limit_n:
+                    self.send("force_limit", f"|F| = {fnorm:.2f} N > {self.mon.force_limit_n} N")
+                elif sc.bend_per_depth and depth > 0 and sc.bend_per_depth * depth > self.mon.bend_limit_m:
+                    self.send(
+                        "needle_bending",
+                        f"tip {1e3 * sc.bend_per_depth * depth:.1f} mm off the planned line (limit {1e3 * self.mon.bend_limit_m:.1f} mm)",
+                    )
+        # proximity monitor
+        if self.distance_fn is not None and self.k % self.mon.proximity_every == 0:
+            tip_a = np.array(tip)
+            name, dist, clearance = self.distance_fn(tip_a, tip_a - NEEDLE_LENGTH_M * u)
+            if dist < self.min_distance[1]:
+                self.min_distance = (name, dist)
+            self._last_dist = (name, dist)
+            if dist < clearance and self.sup.state in ("approach", "contact", "penetrate"):
+                self.send("forbidden_proximity", f"{name} at {1e3 * dist:.1f} mm < clearance {1e3 * clearance:.1f} mm")
+        # tracking error per phase
+        ex, ey, ez = tip[0] - xd[0], tip[1] - xd[1], tip[2] - xd[2]
+        e_track = math.sqrt(ex * ex + ey * ey + ez * ez)
+        st = self.sup.state
+        if e_track > self.phase_err.get(st, 0.0):
+            self.phase_err[st] = e_track
+        # end of move
+        if self.moving and self.ti >= traj.n:
+            self.moving = False
+            if st == "penetrate" and not self._tip_in_tumor(tip):
+                self.send("tumor_miss", "planned depth reached and the tip is not inside the tumour")
+            else:
+                self.send("move_finished")
+        if self.tank.energy_j < self.tank_min:
+            self.tank_min = self.tank.energy_j
+        if self.k % LOG_EVERY == 0:
+            self._record(t, x_d, np.array(x_ref), np.array(tip), kv, info, st)
+        self.k += 1
+
+    def _tip_speed(self, u) -> float:
+        jp, _ = self.physics.site_jacobian("tip")
+        return float(u @ (jp @ self.physics.data.qvel))
+
+    def _tip_in_tumor(self, tip) -> bool:
+        site = self._current()
+        if site.tumor_depth_range_m is None:
+            return False
+        depth = float((tip - site.entry_true_m) @ site.task.direction_robot)
+        lo, hi = site.tumor_depth_range_m
+        return lo <= depth <= hi
+
+    def _record(self, t, x_d, x_ref, tip, kv, info, st):
+        r = self.rec
+        r["t"].append(t)
+        r["x_d"].append(x_d.copy())
+        r["x_ref"].append(x_ref.copy())
+        r["x"].append(tip)
+        r["energy"].append(self.tank.energy_j)
+        r["kv"].append(kv)
+        r["f"].append(list(self.f_sensor))
+        r["state"].append(st)
+        r["applied"].append(info.applied)
+        if self.mlog:
+            t_ns = self.physics.time_ns
+            m = self.mlog
+            m.write("/controller/tank", t_ns, {"energy_j": self.tank.energy_j, "sigma": self.tank.sigma, "w": list(info.w_n), "applied": info.applied, "k_v_n_per_m": kv})
+            m.write("/controller/setpoint", t_ns, {"x_d_m": x_d.tolist(), "x_ref_m": x_ref.tolist(), "x_m": tip.tolist()})
+            m.write("/sensor/wrench", t_ns, {"force_n": list(self.f_sensor), "torque_nm": [0.0, 0.0, 0.0], "valid": t - self.last_sensor_t < self.mon.dropout_timeout_s})
+            q = quat_from_dir(self.u_d)
+            m.write("/tool/pose", t_ns, {"timestamp": stamp(t_ns), "frame_id": "robot_base", "pose": {"position": dict(zip("xyz", tip.tolist())), "orientation": {"w": q[0], "x": q[1], "y": q[2], "z": q[3]}}})
+            if self.k % (LOG_EVERY * 10) == 0:
+                name, dist = getattr(self, "_last_dist", (None, math.inf))
+                layer = self._current().stack.layers[max(self.tstate.n_punctured - 1, 0)].name if self.tstate.n_punctured else "outside"
+                m.write("/monitor", t_ns, {"nearest_obstacle": name or "", "distance_m": dist if math.isfinite(dist) else 1e9, "kinematics": "valid" if not math.isfinite(dist) or dist > 0.005 else "collision_risk", "layer": layer, "depth_m": 0.0})
+
+    def run(self, max_s: float, settle_s: float = 1.0) -> None:
+        """Step until the chart is final, or it rests in a safe state for ``settle_s``, or ``max_s``."""
+        n_max = int(round(max_s / self.dt))
+        idle_since = None
+        for _ in range(n_max):
+            self.step()
+            st = self.sup.state
+            if self.sup.final:
+                break
+            if st in ("exception", "teleoperated") and not self.pending:
+                idle_since = self.t if idle_since is None else idle_since
+                if self.t - idle_since >= settle_s:
+                    break
+            else:
+                idle_since = None

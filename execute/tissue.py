@@ -1,0 +1,128 @@
+"""Layered needle-tissue interaction (structure of Okamura, Simone & O'Leary, IEEE TBME 2004).
+
+Along the insertion axis the tissue is a stack of layers (skin, fat, kidney,
+tumour, ...). Each layer's top surface first deflects ahead of the tip with a
+quadratic pre-puncture stiffness ``f = k1 d + k2 d^2`` (the "capsule" term);
+when that force reaches the layer's puncture threshold the surface ruptures,
+the stored deflection is released, and from then on the needle meets
+``cutting`` (a constant force at the tip while it advances in the layer) and
+shaft ``friction`` (per metre of shaft in tissue: a Coulomb part and a viscous
+part, the modified-Karnopp structure reduced to its sliding branch). Once in
+tissue the needle is also held laterally by a spring to its track.
+
+Forces are along the needle axis, opposite to the tip velocity for friction
+and cutting; returned as the force **on the needle** (N, axis frame).
+
+Parameters (REFERENCES.md): skin puncture peak 2.75-2.80 N and slope
+0.35-0.59 N/cm in human cadaver renal access (J Endourol 2016); the slope is
+taken here as the growth of the insertion force with depth after puncture
+(shaft friction per length). Other layers' figures are defaults
+(unconfirmed), chosen so that the total stays under the 15 N the I-SUR robot
+was designed for (thesis ch. 4.2).
+"""
+
+from __future__ import annotations
+
+import bisect
+import functools
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Layer:
+    name: str
+    thickness_m: float
+    k1_n_per_m: float  # pre-puncture linear stiffness of the layer's surface
+    k2_n_per_m2: float  # pre-puncture quadratic term
+    puncture_n: float  # force at which the surface ruptures
+    cutting_n: float  # tip cutting force while advancing inside the layer
+    friction_n_per_m: float  # Coulomb shaft friction per metre of shaft in the layer
+    viscous_n_s_per_m2: float  # viscous shaft friction per metre of shaft, per m/s
+    lateral_n_per_m: float = 300.0  # lateral hold of the needle track (per metre of shaft)
+
+
+SKIN = Layer("skin", 0.003, 350.0, 2.0e4, 2.78, 0.4, 47.0, 30.0)  # 2.78 N, 0.47 N/cm (J Endourol 2016)
+FAT = Layer("fat", 0.015, 60.0, 0.0, 0.3, 0.1, 15.0, 10.0)  # unconfirmed
+KIDNEY = Layer("kidney", 0.02, 150.0, 5.0e3, 1.2, 0.3, 30.0, 20.0)  # capsule; unconfirmed
+TUMOR = Layer("tumor", 0.03, 400.0, 1.0e4, 2.0, 0.6, 50.0, 30.0)  # stiffer than parenchyma; unconfirmed
+
+
+@dataclass(frozen=True)
+class TissueState:
+    n_punctured: int = 0  # number of layer surfaces ruptured
+    max_depth_m: float = 0.0  # deepest tip position reached (the track)
+    punctures: tuple[float, ...] = field(default_factory=tuple)  # depths where ruptures happened
+
+
+@dataclass(frozen=True)
+class TissueStack:
+    """Layers from the entry surface (depth 0) along the insertion axis."""
+
+    layers: tuple[Layer, ...]
+
+    @functools.cached_property
+    def tops_m(self) -> tuple[float, ...]:
+        return tuple(float(v) for v in np.concatenate([[0.0], np.cumsum([lay.thickness_m for lay in self.layers])])[:-1])
+
+    def layer_at(self, depth_m: float) -> int:
+        """Index of the layer whose (undeformed) extent contains ``depth_m``; -1 outside."""
+        if depth_m < 0:
+            return -1
+        i = bisect.bisect_right(self.tops_m, depth_m) - 1
+        return min(i, len(self.layers) - 1)
+
+
+def axial_force(stack: TissueStack, state: TissueState, depth_m: float, speed_m_per_s: float) -> tuple[float, TissueState]:
+    """Force on the needle along its axis (negative = resisting insertion) and the new state.
+
+    ``depth_m``: tip position along the axis from the undeformed entry surface
+    (positive inside); ``speed_m_per_s``: tip speed along the axis (positive inserting).
+    """
+    tops = stack.tops_m
+    f = 0.0
+    n = state.n_punctured
+    # Shaft friction: every ruptured layer contributes over the shaft length inside it.
+    for i in range(n):
+        lay = stack.layers[i]
+        top = tops[i]
+        bottom = top + lay.thickness_m
+        inside = max(min(depth_m, bottom) - top, 0.0)
+        if inside > 0:
+            f -= math.copysign(1.0, speed_m_per_s) * (speed_m_per_s != 0) * lay.friction_n_per_m * inside + lay.viscous_n_s_per_m2 * inside * speed_m_per_s
+    # Cutting at the tip while advancing in a ruptured layer.
+    if n > 0 and speed_m_per_s > 0 and depth_m >= state.max_depth_m - 1e-5:
+        i = min(stack.layer_at(depth_m), n - 1)
+        if i >= 0:
+            f -= stack.layers[i].cutting_n
+    # Next surface not yet ruptured: deflects ahead of the tip.
+    if n < len(stack.layers):
+        lay = stack.layers[n]
+        d = depth_m - tops[n]
+        if d > 0:
+            fs = lay.k1_n_per_m * d + lay.k2_n_per_m2 * d * d
+            if fs >= lay.puncture_n:
+                state = TissueState(n + 1, state.max_depth_m, state.punctures + (depth_m,))
+                log.debug("punctured %s at depth %.4f m", lay.name, depth_m)
+            else:
+                f -= fs
+    if depth_m > state.max_depth_m:
+        state = TissueState(state.n_punctured, depth_m, state.punctures)
+    return float(f), state
+
+
+def lateral_force(stack: TissueStack, state: TissueState, depth_m: float, lateral_m: np.ndarray) -> np.ndarray:
+    """Force on the needle holding it on its track, for a lateral offset (2,) or (3,)."""
+    if state.n_punctured == 0 or depth_m <= 0:
+        return np.zeros_like(lateral_m)
+    tops = stack.tops_m
+    k = 0.0
+    for i in range(state.n_punctured):
+        lay = stack.layers[i]
+        k += lay.lateral_n_per_m * max(min(depth_m, tops[i] + lay.thickness_m) - tops[i], 0.0) / 0.01
+    return -k * lateral_m
