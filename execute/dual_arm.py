@@ -109,12 +109,13 @@ class DualArmResult:
     path_a_m: np.ndarray
     path_b_m: np.ndarray
     obstacle_centres_m: np.ndarray
-    obstacle_radii_m: np.ndarray
+    obstacle_radii_m: np.ndarray  # radius of Gamma (body + rho0)
     reach_time_s: dict[str, float | None] = field(default_factory=dict)
     fixture_work_j: dict[str, float] = field(default_factory=dict)
     ended_at_goal: bool = False  # stopped because both masters reached their path ends
     final_master_m: tuple[np.ndarray, np.ndarray] | None = None
     final_slave_m: tuple[np.ndarray, np.ndarray] | None = None
+    obstacle_body_radii_m: np.ndarray | None = None
 
     def log_rows(self, rate_hz: float = 100.0) -> list[tuple[str, int, dict[str, Any]]]:
         """Rows for /fixture/A and /fixture/B (f_ast_n, f_rotated_n, theta_rad, theta_r_rad)."""
@@ -244,7 +245,7 @@ def run_dual_arm_teleop(scene: DualArmScene, *, rotation: bool, mode: str = "ass
         obstacle_centres_m=np.array([o.centre_m for o in obstacles]).reshape(-1, 3),
         obstacle_radii_m=np.array([o.gamma_radius_m for o in obstacles]),
         reach_time_s={"A": reach[0], "B": reach[1]}, fixture_work_j={"A": work[0], "B": work[1]},
-        ended_at_goal=at_goal, final_master_m=(x[0].copy(), x[1].copy()), final_slave_m=(xs[0].copy(), xs[1].copy()))
+        obstacle_body_radii_m=np.array([o.radius_m for o in obstacles]), ended_at_goal=at_goal, final_master_m=(x[0].copy(), x[1].copy()), final_slave_m=(xs[0].copy(), xs[1].copy()))
 
 
 # ---------------------------------------------------------------------------------------
@@ -257,11 +258,12 @@ def _line(a, b, n=101) -> np.ndarray:
 
 
 OBSTACLE_CENTRE_M = (0.0, 0.035, 0.0)
+ETA_OBSTACLE = 5e-6  # gain of (2.106); stiff enough to hold the 0.6 N operator off the body
 
 
 def obstacle_scene(start_a_m=(0.0, 0.06, 0.0), start_b_m=(0.0, -0.05, 0.0)) -> DualArmScene:
     """Path A along x at y = 0, an obstacle sphere at (0, 0.035, 0) between it and master A."""
-    obstacle = fx.Sphere(centre_m=OBSTACLE_CENTRE_M, radius_m=0.012, rho0_m=0.012, eta=2e-5)
+    obstacle = fx.Sphere(centre_m=OBSTACLE_CENTRE_M, radius_m=0.012, rho0_m=0.012, eta=ETA_OBSTACLE)
     return DualArmScene(path_a_m=_line((-0.06, 0.0, 0.0), (0.06, 0.0, 0.0)),
                         path_b_m=_line((-0.06, -0.08, 0.0), (0.06, -0.08, 0.0)),
                         obstacles=(obstacle,), start_a_m=start_a_m, start_b_m=start_b_m)
@@ -443,3 +445,43 @@ def path_is_valid(path_a: np.ndarray, path_b: np.ndarray, obstacles: list[fx.Sph
                     if np.linalg.norm(p - np.asarray(o.centre_m)) < o.radius_m + clearance_m - 1e-9:
                         return False
     return True
+
+
+# ---------------------------------------------------------------------------------------
+# Reproduction: thesis Figs. 4.38-4.41 and the averaged rotation benefit
+
+
+def reproduce_thesis_fixtures(out_dir, seed: int = 0, n_starts: int = 48, write_logs: bool = True) -> dict[str, Any]:
+    """Run the obstacle scene with the rotation on and off; write figures, summary and logs.
+
+    Writes ``fig_4_38_paths.png``, ``fig_4_40_forces.png``, ``fig_rotation_time_to_path.png``,
+    ``fixtures_summary.json`` and (with execute.mcaplog) ``fixtures_rotation_on.mcap``.
+    """
+    import json
+    from pathlib import Path
+
+    from execute import teleop as tp
+    from execute import teleop_figures as figs
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    scene = obstacle_scene()
+    runs = {key: run_dual_arm_teleop(scene, rotation=(key == "on"), seed=seed, duration_s=1.5)
+            for key in ("on", "off")}
+    stats = rotation_benefit(n_starts=n_starts, seed=seed)
+    files = figs.fixture_figures(runs, stats, out)
+    r_on = runs["on"]
+    ok = all(fx.satisfies_constraint(a, b, w) for fa, fr, vv in ((r_on.f_ast_a_n, r_on.f_rot_a_n, r_on.v_a),
+                                                                  (r_on.f_ast_b_n, r_on.f_rot_b_n, r_on.v_b))
+             for a, b, w in zip(fa, fr, vv))
+    logs = []
+    if write_logs and tp.write_mcap(r_on.log_rows(), out / "fixtures_rotation_on.mcap",
+                                    {"/fixture/A": FIXTURE_SCHEMA, "/fixture/B": FIXTURE_SCHEMA}):
+        logs.append("fixtures_rotation_on.mcap")
+    summary = {"schema_version": 1, "target": "thesis-fixtures", "seed": seed,
+               "reach_time_s": {k: r.reach_time_s for k, r in runs.items()},
+               "every_rotation_satisfies_prop_4": ok,
+               "rotation_benefit": {k: v for k, v in stats.items() if not k.startswith("time_")},
+               "figures": files, "logs": logs}
+    (out / "fixtures_summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    return summary

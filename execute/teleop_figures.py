@@ -115,8 +115,10 @@ def fixture_figures(runs: dict[str, Any], stats: dict[str, Any], out: Path) -> l
         idx = np.arange(0, len(r.t_s), max(1, len(r.t_s) // 40))
         f = r.f_applied_a_n[idx]
         ax.quiver(r.x_a_m[idx, 0], r.x_a_m[idx, 1], f[:, 0], f[:, 1], color=style, scale=60, width=0.003)
-    for c, rad in zip(runs["on"].obstacle_centres_m, runs["on"].obstacle_radii_m):
-        ax.add_patch(plt.Circle(c[:2], rad, color="0.5", alpha=0.3))
+    body = runs["on"].obstacle_body_radii_m
+    for c, rad, b in zip(runs["on"].obstacle_centres_m, runs["on"].obstacle_radii_m, body):
+        ax.add_patch(plt.Circle(c[:2], rad, color="0.5", alpha=0.15, ls="--", fill=True))
+        ax.add_patch(plt.Circle(c[:2], b, color="0.3", alpha=0.5))
     ax.plot(runs["on"].path_b_m[:, 0], runs["on"].path_b_m[:, 1], "k--", lw=1, label="path B")
     ax.plot(runs["on"].x_b_m[:, 0], runs["on"].x_b_m[:, 1], "r-", lw=0.8, label="master B")
     ax.set_aspect("equal")
