@@ -1,0 +1,71 @@
+"""``isur datasets make-suture-pads``: synthetic stereo suture pads with ground truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from cli.common import CommandError, atomic_output_dir, echo_json, force_option, json_option, progress
+
+
+def _size(value: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in value.lower().split("x"))
+    except ValueError:
+        raise CommandError(f"--size {value}: expected WIDTHxHEIGHT, e.g. 1280x960") from None
+    if w < 160 or h < 120 or w > 4096 or h > 4096:
+        raise CommandError(f"--size {value}: width 160-4096 and height 120-4096 pixels")
+    return w, h
+
+
+@click.command("make-suture-pads")
+@click.option("--out", "out", required=True, type=click.Path(path_type=Path, file_okay=False),
+              help="Output folder; one case folder per pad plus index.json.")
+@click.option("--kinds", default="straight,curved,irregular", show_default=True,
+              help="Comma-separated wound kinds: straight, curved, irregular, blank (a pad without a wound).")
+@click.option("--count", type=click.IntRange(1, 100), default=1, show_default=True, help="Pads per kind.")
+@click.option("--size", "size", default="1280x960", show_default=True, help="Image size WIDTHxHEIGHT.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed (same seed, same pads, byte for byte).")
+@click.option("--spacing-mm", type=click.FloatRange(0.5, 50), default=5.0, show_default=True, help="Stitch spacing for the truth.")
+@click.option("--bite-mm", type=click.FloatRange(0.5, 50), default=5.0, show_default=True, help="Bite for the truth.")
+@force_option
+@json_option
+def make_suture_pads(out: Path, kinds: str, count: int, size: str, seed: int, spacing_mm: float, bite_mm: float,
+                     force: bool, as_json: bool) -> None:
+    """Render stereo pairs of textured suture pads with straight, curved and irregular wounds.
+
+    Each pad is a case folder for `isur plan suture` (case.yaml, calib.json, left.png,
+    right.png) plus truth.json: the wound edges and the expected stitch points computed from the
+    rendered geometry. Pads lie 200-400 mm from a convergent rig with a 50-120 mm baseline;
+    rendering is exact for planar pads (per-pixel ray-plane intersection through the cameras'
+    distortion).
+    """
+    import json
+
+    from sutureplan.synthetic import KINDS, make_pad, write_pad
+
+    wanted = [k.strip() for k in kinds.split(",") if k.strip()]
+    bad = [k for k in wanted if k not in (*KINDS, "blank")]
+    if bad or not wanted:
+        raise CommandError(f"--kinds {kinds}: unknown kind(s) {', '.join(bad) or '(none)'}; use {', '.join((*KINDS, 'blank'))}")
+    wh = _size(size)
+    rows = []
+    with atomic_output_dir(out, force) as tmp, progress("rendering pads", total=len(wanted) * count) as advance:
+        for ki, kind in enumerate(wanted):
+            for i in range(count):
+                pad_seed = seed * 1000 + ki * 100 + i
+                name = f"{kind}-{i:02d}"
+                pad = make_pad(kind, pad_seed, wh, spacing_mm, bite_mm, name=name)
+                write_pad(pad, tmp / name)
+                w = pad.truth.wound
+                rows.append({"name": name, "kind": kind, "seed": pad_seed, "stitches": len(pad.truth.stitches),
+                             "length_mm": round(w.length_mm, 3) if w else 0.0,
+                             "mean_width_mm": round(w.mean_width_mm, 3) if w else 0.0,
+                             "distance_mm": round(pad.truth.distance_mm, 1), "baseline_mm": round(pad.truth.baseline_mm, 1)})
+                advance(1)
+        (tmp / "index.json").write_text(json.dumps({"size": list(wh), "seed": seed, "pads": rows}, indent=2) + "\n")
+    if as_json:
+        echo_json({"out": str(out), "pads": rows})
+    else:
+        click.echo(f"wrote {len(rows)} pads to {out}")

@@ -1,0 +1,87 @@
+"""Every tolerance and tuning constant of the suture stage, each with its reason."""
+
+from __future__ import annotations
+
+# --- calibration checks ---------------------------------------------------
+# Calibration files commonly carry 6-8 significant digits; R R^T - I then
+# deviates by ~1e-6, so 1e-5 accepts rounded files and rejects non-rotations.
+ROTATION_ORTHONORMAL_TOL = 1e-5
+# A baseline under 0.1 mm gives no usable depth at 100-600 mm working distances.
+MIN_BASELINE_MM = 0.1
+# Distortion vectors OpenCV accepts (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1..s4 [tx ty]]]]).
+DISTORTION_LENGTHS = (4, 5, 8, 12, 14)
+
+# --- stereo -------------------------------------------------------------
+# Disparity is computed at 1/STEREO_DOWNSCALE resolution: the pad surface is
+# smooth, so a plane fit over tens of thousands of half-resolution points is
+# as accurate as full resolution and four times cheaper.
+STEREO_DOWNSCALE = 2
+# The first, coarse pass (finding the disparity range) runs at 1/4 resolution.
+COARSE_DOWNSCALE = 4
+# SGBM block size (odd) at the working resolution; 5 keeps detail on skin texture.
+SGBM_BLOCK = 5
+# Disparity search half-width (working pixels) around the coarse estimate;
+# covers the disparity change across a pad tilted up to ~40 degrees.
+FINE_DISPARITY_MARGIN_PX = 24
+# Below this fraction of matched pixels the pair is not a stereo pair of one scene.
+MIN_MATCHED_FRACTION = 0.25
+# RANSAC plane inlier distance: ~3x the depth noise of SGBM at 400 mm, 60 mm baseline.
+PLANE_RANSAC_DISTANCE_MM = 1.5
+PLANE_RANSAC_ITERATIONS = 400
+# Points used for the plane fit (a deterministic stride subsample).
+PLANE_MAX_POINTS = 60_000
+# Below this inlier fraction the pad is not planar enough for the plane model.
+MIN_PLANE_INLIER_FRACTION = 0.5
+# Seed for open3d's RANSAC so that plans are deterministic.
+RANSAC_SEED = 20140701
+
+# --- wound segmentation ---------------------------------------------------
+# The redness feature (R - G) / (R + G + B) is a ratio, so it is insensitive to
+# illumination strength; Otsu picks the threshold per image.  A wound must be
+# well separated from the pad: class means at least this many pad standard
+# deviations apart (a blank textured pad scores ~2-4, a real wound > 10).
+MIN_CLASS_SEPARATION = 6.0
+# ... and at least this far apart in absolute redness (skin ~0.1, wound ~0.4).
+MIN_REDNESS_CONTRAST = 0.12
+# Pixels darker than this (sum of 8-bit channels) carry no reliable colour.
+MIN_BRIGHTNESS_SUM = 30.0
+# Smallest wound accepted (pad area), and smallest length/width ratio.
+MIN_WOUND_AREA_MM2 = 8.0
+MIN_WOUND_ELONGATION = 2.5
+# Cell of the metric (top-down, on-surface) grid the wound is analysed on.
+GRID_CELL_MM = 0.1
+# Margin of that grid around the wound's bounding box.
+GRID_MARGIN_MM = 6.0
+
+# --- axis and edges ------------------------------------------------------
+# Resampling step along the axis.
+AXIS_STEP_MM = 0.25
+# Kernel of the local quadratic regression smoothing the axis (mm of arclength):
+# wide enough to average edge noise, narrow enough for 20 mm-wavelength wiggles.
+AXIS_SMOOTH_SIGMA_MM = 1.5
+# Iterations of the "midpoint between edges along the normal" refinement.
+AXIS_ITERATIONS = 3
+# Step of the edge search along normals.
+EDGE_SEARCH_STEP_MM = 0.05
+# Widest wound half-width searched for.
+MAX_HALF_WIDTH_MM = 15.0
+# Length of the axis end used to extrapolate towards the tips.
+TIP_TANGENT_MM = 2.0
+# Tip refinement: the taper's width is fitted from this width on (about 3 blur
+# widths from the tip, where the blurred and geometric widths agree) ...
+TIP_FIT_MIN_WIDTH_MM = 0.5
+# ... over this much arclength ...
+TIP_FIT_SPAN_MM = 3.0
+# ... and the refined tip may move at most this far from the thresholded one.
+TIP_SEARCH_MM = 2.0
+# A taper flatter than this (width per length) gives no usable extrapolation.
+TIP_MIN_TAPER = 0.1
+
+# --- planning ------------------------------------------------------------
+DEFAULT_SPACING_MM = 5.0
+DEFAULT_BITE_MM = 5.0
+DEFAULT_DEPTH_RANGE_MM = (100.0, 700.0)
+# Output sampling of the axis and edge polylines in the plan file.
+OUTPUT_AXIS_STEP_MM = 1.0
+# Significant digits of coordinates in plan files.
+PLAN_DIGITS = 4

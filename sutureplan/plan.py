@@ -1,0 +1,257 @@
+"""The suture plan file and the planner that makes it.
+
+Thesis 4.4.1: the first stitch at the start of the wound, stitch points
+``bite_mm`` from the wound edge on lines perpendicular to the wound's main
+axis, stitches ``spacing_mm`` apart; re-run after each stitch as the gap
+narrows. Geometry is in the left camera frame (OpenCV: x right, y down,
+z forward), in mm.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from sutureplan import constants as C
+from sutureplan.case import Generator, LoadedCase, SutureSettings, first_error, generator_stamp
+from sutureplan.errors import SuturePlanFileError
+
+log = logging.getLogger(__name__)
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+
+
+class PlanStitch(BaseModel):
+    """One stitch: a station on the axis and one point on each side of the wound."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    index: int = Field(ge=0)
+    station_cam_mm: Vec3
+    left_cam_mm: Vec3 = Field(description="stitch point on the left side (left of the axis direction, seen from the camera)")
+    right_cam_mm: Vec3
+    left_px: Vec2 = Field(description="left_cam_mm projected into the left image (pixels, with distortion)")
+    right_px: Vec2
+    width_mm: float = Field(description="wound width at the station")
+    fixed: bool = Field(False, description="kept from the previous plan (--after-stitch)")
+
+
+class PlanWound(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    axis_cam_mm: list[Vec3] = Field(description="main axis from the start, sampled every 1 mm")
+    left_edge_cam_mm: list[Vec3]
+    right_edge_cam_mm: list[Vec3]
+    width_mm: list[float] = Field(description="wound width at each axis sample")
+    length_mm: float
+    mean_width_mm: float
+    max_width_mm: float
+    area_mm2: float
+
+
+class PlanSurface(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    model: Literal["plane"] = "plane"
+    origin_cam_mm: Vec3
+    normal_cam: Vec3 = Field(description="unit normal pointing to the camera")
+    rms_mm: float
+    inlier_fraction: float
+
+
+class PlanDiagnostics(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    coarse_matched_fraction: float
+    fine_matched_fraction: float
+    disparity_range_px: Annotated[list[int], Field(min_length=2, max_length=2)]
+    redness_pad: float
+    redness_wound: float
+    redness_threshold: float
+    separation: float
+
+
+class SuturePlan(BaseModel):
+    """``suture_plan.json``."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    schema_version: Literal[1] = 1
+    generator: Generator
+    frame: Literal["left_camera"] = "left_camera"
+    units: Literal["mm"] = "mm"
+    case: str = Field(description="name of the case folder")
+    settings: SutureSettings
+    after_stitch: int | None = Field(None, description="number of stitches kept from the previous plan")
+    surface: PlanSurface
+    wound: PlanWound
+    stitches: list[PlanStitch]
+    suture_length_mm: float = Field(description="running-suture path through the stitch points (no tissue depth, no knots)")
+    suture_to_wound_ratio: float
+    diagnostics: PlanDiagnostics
+
+    @model_validator(mode="after")
+    def _indices(self) -> "SuturePlan":
+        if [s.index for s in self.stitches] != list(range(len(self.stitches))):
+            raise ValueError("stitch indices must be 0, 1, 2, ... in order")
+        return self
+
+
+def load_plan(path: Path) -> SuturePlan:
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise SuturePlanFileError(f"{path}: plan file not found") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise SuturePlanFileError(f"{path}: not a readable JSON plan ({' '.join(str(exc).split())})") from None
+    try:
+        return SuturePlan.model_validate(data)
+    except ValidationError as exc:
+        raise SuturePlanFileError(f"{path}: {first_error(exc)}") from None
+
+
+def _r(x, digits: int = C.PLAN_DIGITS):
+    return np.round(np.asarray(x, dtype=float), digits).tolist()
+
+
+@dataclass
+class PlanResult:
+    plan: SuturePlan
+    overlay_bgr: np.ndarray
+    report_md: str
+    timings_s: dict = field(default_factory=dict)
+
+
+def choose_start(axis, grid, settings: SutureSettings, k: np.ndarray, d: np.ndarray):
+    """Orient the axis so that it starts at the requested end."""
+    from sutureplan.wound import project_left
+
+    ends = project_left(grid.to_cam(axis.axis_uv[[0, -1]]), k, d)
+    if settings.start == "auto":
+        first_is_start = ends[0, 0] <= ends[1, 0]
+    else:
+        hint = np.asarray(settings.start, dtype=float)
+        first_is_start = np.linalg.norm(ends[0] - hint) <= np.linalg.norm(ends[1] - hint)
+    return axis if first_is_start else axis.reversed()
+
+
+def plan_suture(loaded: LoadedCase, previous: SuturePlan | None = None, after_stitch: int | None = None,
+                previous_path: Path | None = None) -> PlanResult:
+    """Plan the stitches of a suture case (optionally keeping the first N stitches of a previous plan)."""
+    from sutureplan.stereo import reconstruct_surface
+    from sutureplan.wound import extract_axis, metric_grid, project_left, segment_image
+
+    settings = loaded.case.settings
+    calib = loaded.calibration
+    k, d = calib.k1(), calib.d1()
+    kept: list[PlanStitch] = []
+    if after_stitch is not None:
+        if previous is None:
+            raise SuturePlanFileError("--after-stitch needs the previous plan (--previous PLAN)")
+        if after_stitch < 0 or after_stitch > len(previous.stitches):
+            raise SuturePlanFileError(
+                f"{previous_path or 'previous plan'}: --after-stitch {after_stitch} but the plan has {len(previous.stitches)} stitches"
+            )
+        kept = [s.model_copy(update={"fixed": True}) for s in previous.stitches[:after_stitch]]
+
+    t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+    seg = segment_image(loaded.left_bgr, loaded.left_path)
+    timings["segment"] = time.perf_counter() - t0
+    t = time.perf_counter()
+    surface, stereo_stats = reconstruct_surface(loaded.left_bgr, loaded.right_bgr, calib, settings.depth_range_mm,
+                                                loaded.left_path, loaded.right_path)
+    timings["stereo"] = time.perf_counter() - t
+    t = time.perf_counter()
+    grid = metric_grid(seg, surface, k, d)
+    axis = extract_axis(grid, seg.threshold, loaded.left_path)
+    axis = choose_start(axis, grid, settings, k, d)
+    timings["axis"] = time.perf_counter() - t
+
+    spacing, bite = settings.spacing_mm, settings.bite_mm
+    if kept:
+        s_first = axis.project(grid.from_cam(np.asarray(kept[-1].station_cam_mm))) + spacing
+    else:
+        s_first = 0.0
+    n_new = int(np.floor((axis.length_mm - s_first) / spacing + 1e-9)) + 1 if axis.length_mm >= s_first - 1e-9 else 0
+    stations = s_first + spacing * np.arange(max(n_new, 0))
+    stitches = list(kept)
+    if len(stations):
+        c, nl, hl, hr = axis.at(stations)
+        left_uv = c + (hl + bite)[:, None] * nl
+        right_uv = c - (hr + bite)[:, None] * nl
+        sc, lc, rc = grid.to_cam(c), grid.to_cam(left_uv), grid.to_cam(right_uv)
+        lpx, rpx = project_left(lc, k, d), project_left(rc, k, d)
+        for i in range(len(stations)):
+            stitches.append(PlanStitch(index=len(stitches), station_cam_mm=_r(sc[i]), left_cam_mm=_r(lc[i]), right_cam_mm=_r(rc[i]),
+                                       left_px=_r(lpx[i], 3), right_px=_r(rpx[i], 3), width_mm=round(float(hl[i] + hr[i]), 4)))
+    if not stitches:
+        from sutureplan.errors import SutureInfeasibleError
+
+        raise SutureInfeasibleError(f"{loaded.left_path}: no stitch fits on a wound {axis.length_mm:.1f} mm long")
+
+    # outputs sampled every OUTPUT_AXIS_STEP_MM
+    so = np.append(np.arange(0.0, axis.length_mm, C.OUTPUT_AXIS_STEP_MM), axis.length_mm)
+    c, nl, hl, hr = axis.at(so)
+    width_all = axis.h_left_mm + axis.h_right_mm
+    wound = PlanWound(
+        axis_cam_mm=_r(grid.to_cam(c)), left_edge_cam_mm=_r(grid.to_cam(c + hl[:, None] * nl)),
+        right_edge_cam_mm=_r(grid.to_cam(c - hr[:, None] * nl)), width_mm=_r(hl + hr),
+        length_mm=round(axis.length_mm, 4), mean_width_mm=round(float(np.mean(width_all)), 4),
+        max_width_mm=round(float(np.max(width_all)), 4), area_mm2=round(axis.area_mm2, 3),
+    )
+    pts = []
+    for s in stitches:
+        pts += [s.left_cam_mm, s.right_cam_mm]
+    pts = np.asarray(pts)
+    suture = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1))) if len(pts) > 1 else 0.0
+    plan = SuturePlan(
+        generator=generator_stamp(),
+        case=loaded.folder.resolve().name,
+        settings=settings,
+        after_stitch=after_stitch,
+        surface=PlanSurface(origin_cam_mm=_r(surface.origin_cam_mm), normal_cam=_r(surface.normal_cam, 8),
+                            rms_mm=round(surface.rms_mm, 4), inlier_fraction=round(surface.inlier_fraction, 4)),
+        wound=wound,
+        stitches=stitches,
+        suture_length_mm=round(suture, 4),
+        suture_to_wound_ratio=round(suture / max(axis.length_mm, 1e-9), 4),
+        diagnostics=PlanDiagnostics(
+            coarse_matched_fraction=round(stereo_stats["coarse_matched_fraction"], 4),
+            fine_matched_fraction=round(stereo_stats["fine_matched_fraction"], 4),
+            disparity_range_px=[int(x) for x in stereo_stats["disparity_range_px"]],
+            redness_pad=round(seg.pad_level, 4), redness_wound=round(seg.wound_level, 4),
+            redness_threshold=round(seg.threshold, 4), separation=round(seg.separation, 2),
+        ),
+    )
+    timings["total"] = time.perf_counter() - t0
+    from sutureplan.overlay import draw_overlay
+    from sutureplan.report import render_report
+
+    return PlanResult(plan, draw_overlay(loaded.left_bgr, plan, calib), render_report(plan), timings)
+
+
+def plan_json(plan: SuturePlan) -> str:
+    return json.dumps(plan.model_dump(mode="json"), indent=2, sort_keys=True) + "\n"
+
+
+def write_plan_outputs(result: PlanResult, folder: Path) -> dict[str, Path]:
+    """Write suture_plan.json, overlay.png and report.md into ``folder``."""
+    import cv2
+
+    folder = Path(folder)
+    paths = {"plan": folder / "suture_plan.json", "overlay": folder / "overlay.png", "report": folder / "report.md"}
+    paths["plan"].write_text(plan_json(result.plan))
+    if not cv2.imwrite(str(paths["overlay"]), result.overlay_bgr):
+        raise OSError(f"{paths['overlay']}: could not write image")
+    paths["report"].write_text(result.report_md)
+    return paths

@@ -1,0 +1,219 @@
+"""Stereo reconstruction of the pad surface: rectify, SGBM disparity, plane fit.
+
+Disparity is computed coarse-to-fine: a 1/4-resolution pass over the whole
+disparity range that the calibration and the plausible depth range allow,
+then a 1/2-resolution pass over a narrow band around it. The reconstructed
+points (left camera frame, mm) are fitted with an open3d RANSAC plane and
+refined by least squares on its inliers.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sutureplan import constants as C
+from sutureplan.case import StereoCalibration
+from sutureplan.errors import StereoMatchError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Rectified:
+    """Rectification of a stereo rig at full resolution (OpenCV's stereoRectify)."""
+
+    r1: np.ndarray  # rect1_from_left rotation
+    r2: np.ndarray
+    p1: np.ndarray  # (3, 4)
+    p2: np.ndarray
+
+    @property
+    def focal_px(self) -> float:
+        return float(self.p1[0, 0])
+
+    @property
+    def fb(self) -> float:
+        """focal (px) x baseline (mm) of the rectified pair."""
+        return float(-self.p2[0, 3])
+
+    @property
+    def offset_px(self) -> float:
+        """Disparity of a point at infinity (cx1 - cx2 of the rectified cameras)."""
+        return float(self.p1[0, 2] - self.p2[0, 2])
+
+
+def rectify(calib: StereoCalibration) -> Rectified:
+    import cv2
+
+    r1, r2, p1, p2, _q, _roi1, _roi2 = cv2.stereoRectify(
+        calib.k1(), calib.d1(), calib.k2(), calib.d2(), tuple(calib.image_size), calib.r(), calib.t_mm().reshape(3, 1), flags=0, alpha=-1
+    )
+    return Rectified(r1, r2, p1, p2)
+
+
+def _scaled_camera(k: np.ndarray, ds: int) -> np.ndarray:
+    """Camera matrix of an image shrunk by ``ds`` with INTER_AREA (pixel centres at (x + 0.5)/ds - 0.5)."""
+    s = np.array([[1.0 / ds, 0, 0.5 / ds - 0.5], [0, 1.0 / ds, 0.5 / ds - 0.5], [0, 0, 1]])
+    return s @ k
+
+
+def rectified_pair(left_bgr: np.ndarray, right_bgr: np.ndarray, calib: StereoCalibration, rect: Rectified, ds: int,
+                   swap: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Grey rectified images at 1/ds resolution, and the scaled P1, P2.
+
+    With ``swap`` the left file is treated as the right camera's image and vice versa.
+    """
+    import cv2
+
+    w, h = calib.image_size
+    size = (int(round(w / ds)), int(round(h / ds)))
+    p1 = _scaled_camera(np.eye(3), ds) @ rect.p1
+    p2 = _scaled_camera(np.eye(3), ds) @ rect.p2
+    imgs = (right_bgr, left_bgr) if swap else (left_bgr, right_bgr)
+    out = []
+    for img, k, d, r, p in ((imgs[0], calib.k1(), calib.d1(), rect.r1, p1), (imgs[1], calib.k2(), calib.d2(), rect.r2, p2)):
+        grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        if ds > 1:
+            grey = cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
+        ks = _scaled_camera(k, ds)
+        mx, my = cv2.initUndistortRectifyMap(ks, d, r, p[:, :3], size, cv2.CV_32FC1)
+        out.append(cv2.remap(grey, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0))
+    return out[0], out[1], p1, p2
+
+
+def _sgbm(left: np.ndarray, right: np.ndarray, min_disp: int, num_disp: int) -> np.ndarray:
+    """Float disparity (px); NaN where SGBM found no reliable match."""
+    import cv2
+
+    bs = C.SGBM_BLOCK
+    num_disp = int(max(16, int(np.ceil(num_disp / 16.0)) * 16))
+    matcher = cv2.StereoSGBM_create(
+        minDisparity=int(min_disp), numDisparities=num_disp, blockSize=bs, P1=8 * bs * bs, P2=32 * bs * bs,
+        disp12MaxDiff=1, preFilterCap=31, uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
+        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    )
+    raw = matcher.compute(left, right).astype(np.float32) / 16.0
+    raw[raw < min_disp] = np.nan
+    valid_img = (left > 0) & (right > 0)
+    raw[~valid_img] = np.nan
+    return raw
+
+
+def _disparity_bounds(calib: StereoCalibration, rect: Rectified, depth_range_mm: tuple[float, float], ds: int) -> tuple[int, int]:
+    fb, off = rect.fb / ds, rect.offset_px / ds
+    near, far = depth_range_mm
+    lo = int(np.floor(fb / far + off)) - 2
+    hi = int(np.ceil(fb / near + off)) + 2
+    width = calib.image_size[0] / ds
+    hi = min(hi, lo + int(0.6 * width))
+    return lo, hi
+
+
+def _match_fraction(disp: np.ndarray, lo: int, hi: int) -> float:
+    """Fraction of matched pixels among the columns where the whole search range is inside both images."""
+    w = disp.shape[1]
+    a, b = max(hi, 0), min(w, w + lo)
+    if b - a < w // 4:
+        a, b = 0, w
+    return float(np.isfinite(disp[:, a:b]).mean())
+
+
+@dataclass(frozen=True)
+class Surface:
+    """The pad surface as a plane in the left camera frame (mm)."""
+
+    origin_cam_mm: np.ndarray  # (3,) a point of the plane (centroid of the inliers)
+    normal_cam: np.ndarray  # (3,) unit, pointing to the camera
+    rms_mm: float
+    inlier_fraction: float
+    points: int
+
+    def basis(self) -> tuple[np.ndarray, np.ndarray]:
+        """In-plane unit axes e1, e2 with e1 x e2 = normal (e1 follows the image x axis)."""
+        n = self.normal_cam
+        e1 = np.array([1.0, 0.0, 0.0]) - n * n[0]
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n, e1)
+        return e1, e2
+
+    def intersect(self, rays: np.ndarray) -> np.ndarray:
+        """Points where rays from the camera centre along ``rays`` (n, 3) meet the plane."""
+        lam = (self.normal_cam @ self.origin_cam_mm) / (rays @ self.normal_cam)
+        return rays * lam[:, None]
+
+
+def reconstruct_surface(left_bgr: np.ndarray, right_bgr: np.ndarray, calib: StereoCalibration,
+                        depth_range_mm: tuple[float, float], left_path: Path, right_path: Path) -> tuple[Surface, dict]:
+    """Fit the pad plane from the stereo pair. Raises StereoMatchError for unusable pairs."""
+    rect = rectify(calib)
+    stats: dict = {}
+    # coarse pass over the whole plausible range
+    cl, cr, _p1c, _p2c = rectified_pair(left_bgr, right_bgr, calib, rect, C.COARSE_DOWNSCALE)
+    lo, hi = _disparity_bounds(calib, rect, depth_range_mm, C.COARSE_DOWNSCALE)
+    coarse = _sgbm(cl, cr, lo, hi - lo)
+    frac = _match_fraction(coarse, lo, hi)
+    stats["coarse_matched_fraction"] = frac
+    if frac < C.MIN_MATCHED_FRACTION:
+        sl, sr, _, _ = rectified_pair(left_bgr, right_bgr, calib, rect, C.COARSE_DOWNSCALE, swap=True)
+        swapped = _match_fraction(_sgbm(sl, sr, lo, hi - lo), lo, hi)
+        if swapped >= C.MIN_MATCHED_FRACTION and swapped > 2 * frac:
+            raise StereoMatchError(
+                f"{left_path}, {right_path}: the left and right images appear to be swapped "
+                f"({frac:.0%} of pixels match as given, {swapped:.0%} when swapped)"
+            )
+        raise StereoMatchError(
+            f"{left_path}, {right_path}: the images do not match as a stereo pair of one scene "
+            f"(only {frac:.0%} of pixels matched; wrong images, wrong calibration or no texture?)"
+        )
+    d = coarse[np.isfinite(coarse)]
+    p5, p95 = np.percentile(d, [5, 95])
+    scale = C.COARSE_DOWNSCALE / C.STEREO_DOWNSCALE
+    fmin = int(np.floor(p5 * scale)) - C.FINE_DISPARITY_MARGIN_PX
+    fmax = int(np.ceil(p95 * scale)) + C.FINE_DISPARITY_MARGIN_PX
+    fl, fr, p1, p2 = rectified_pair(left_bgr, right_bgr, calib, rect, C.STEREO_DOWNSCALE)
+    disp = _sgbm(fl, fr, fmin, fmax - fmin)
+    stats["fine_matched_fraction"] = _match_fraction(disp, fmin, fmax)
+    stats["disparity_range_px"] = [fmin * C.STEREO_DOWNSCALE, fmax * C.STEREO_DOWNSCALE]
+    ys, xs = np.nonzero(np.isfinite(disp))
+    if len(xs) < 1000:
+        raise StereoMatchError(f"{left_path}, {right_path}: too few stereo matches ({len(xs)}) to reconstruct the pad")
+    stride = max(1, int(np.ceil(len(xs) / C.PLANE_MAX_POINTS)))
+    xs, ys = xs[::stride], ys[::stride]
+    dd = disp[ys, xs].astype(np.float64)
+    f, cx, cy = p1[0, 0], p1[0, 2], p1[1, 2]
+    fb = -p2[0, 3]
+    off = p1[0, 2] - p2[0, 2]
+    z = fb / (dd - off)
+    keep = z > 0
+    pts_rect = np.stack([(xs - cx) * z / f, (ys - cy) * z / p1[1, 1], z], axis=1)[keep]
+    pts = pts_rect @ rect.r1  # left = R1^T rect (row vectors: p @ R1)
+    surface = fit_plane(pts, left_path, right_path)
+    stats["plane_rms_mm"] = surface.rms_mm
+    stats["plane_inlier_fraction"] = surface.inlier_fraction
+    return surface, stats
+
+
+def fit_plane(pts: np.ndarray, left_path: Path, right_path: Path) -> Surface:
+    import open3d as o3d
+
+    o3d.utility.random.seed(C.RANSAC_SEED)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    _model, inliers = pcd.segment_plane(C.PLANE_RANSAC_DISTANCE_MM, 3, C.PLANE_RANSAC_ITERATIONS)
+    inliers = np.asarray(inliers)
+    frac = len(inliers) / len(pts)
+    if frac < C.MIN_PLANE_INLIER_FRACTION:
+        raise StereoMatchError(
+            f"{left_path}, {right_path}: the reconstructed pad is not planar ({frac:.0%} of points on the best plane)"
+        )
+    p = pts[inliers]
+    centroid = p.mean(axis=0)
+    _u, _s, vt = np.linalg.svd(p - centroid, full_matrices=False)
+    n = vt[2]
+    if n @ centroid > 0:
+        n = -n
+    res = (p - centroid) @ n
+    return Surface(centroid, n, float(np.sqrt(np.mean(res ** 2))), float(frac), int(len(pts)))
