@@ -184,6 +184,7 @@ class AdmittanceLoop:
         self.k = 0
         self.needle_i = 0
         self.mounted = False
+        self.weight_on = False
         self.kv_from, self.kv_to, self.kv_t0, self.kv_ramp = 0.0, 0.0, 0.0, 0.0
         self.traj: Trajectory | None = None
         self.traj_dirs = None
@@ -199,6 +200,7 @@ class AdmittanceLoop:
         self.phase_err: dict[str, float] = {}
         self.phase_err_rms: dict[str, list] = {}
         self.tips: list[dict] = []
+        self.punctures: list[dict] = []
         self.min_distance = (None, math.inf)
         self.tank_min = self.tank.energy_j
         self.supplied_j = 0.0
@@ -289,7 +291,9 @@ class AdmittanceLoop:
             self._plan_and_move(self.needle_change_m, np.array([0.0, 0.0, -1.0]))
         elif state == "wait_mount":
             self._hold()
+            self.pending.append((self.t + 0.5 * self.surgeon_delay_s, "_weight_on"))
             self.pending.append((self.t + self.surgeon_delay_s, "needle_mounted"))
+            self.pending.sort(key=lambda p: p[0])
         elif state == "approach":
             self.mounted = True
             self.tstate = tis.TissueState()
@@ -312,6 +316,7 @@ class AdmittanceLoop:
         if event == "needle_released":
             self.needle_i += 1
             self.mounted = False
+            self.weight_on = False
             self.tstate = tis.TissueState()
 
     def _plan_and_move(self, goal, goal_dir):
@@ -341,7 +346,10 @@ class AdmittanceLoop:
         t = self.physics.data.time
         while self.pending and self.pending[0][0] <= t + 1e-12:
             _, ev = self.pending.pop(0)
-            self.send(ev)
+            if ev == "_weight_on":  # the surgeon has put the needle in the holder
+                self.weight_on = True
+            else:
+                self.send(ev)
         state = self.sup.state
         # trajectory generator
         traj = self.traj
@@ -358,7 +366,7 @@ class AdmittanceLoop:
         if not dropped:
             nz = self._noise[self.k % len(self._noise)]
             ft = self.f_tissue
-            f = [ft[0] + nz[0], ft[1] + nz[1], ft[2] + nz[2] - (NEEDLE_MASS_KG * G if self.mounted else 0.0)]
+            f = [ft[0] + nz[0], ft[1] + nz[1], ft[2] + nz[2] - (NEEDLE_MASS_KG * G if self.weight_on else 0.0)]
             self.f_sensor = f
             self.last_sensor_t = t
         elif t - self.last_sensor_t > self.mon.dropout_timeout_s and state not in ("exception", "done", "aborted"):
@@ -388,7 +396,10 @@ class AdmittanceLoop:
             lat = np.array([dx - depth * ux, dy - depth * uy, dz - depth * uz])
             speed = (depth - self._prev_depth) / dt if self._prev_depth is not None else 0.0
             self._prev_depth = depth
+            n_before = self.tstate.n_punctured
             fa, self.tstate = tis.axial_force(site.stack, self.tstate, depth, speed)
+            if self.tstate.n_punctured != n_before:
+                self.punctures.append({"t_s": round(t, 4), "needle": site.task.index, "layer": site.stack.layers[n_before].name, "depth_m": round(depth, 5)})
             fl = tis.lateral_force(site.stack, self.tstate, depth, lat).tolist() if self.tstate.n_punctured else (0.0, 0.0, 0.0)
             if sc.force_spike_n and self.spike_until < 0 and state == "penetrate" and depth >= sc.force_spike_at_depth_m:
                 self.spike_until = t + sc.force_spike_s
@@ -487,3 +498,132 @@ class AdmittanceLoop:
                     break
             else:
                 idle_since = None
+
+
+@dataclass
+class ImpedanceRun:
+    """Recorded signals of the 7-DOF impedance loop (100 Hz)."""
+
+    t: list = field(default_factory=list)
+    x: list = field(default_factory=list)
+    x_d: list = field(default_factory=list)
+    k_d: list = field(default_factory=list)
+    energy: list = field(default_factory=list)
+    f: list = field(default_factory=list)
+    applied: list = field(default_factory=list)
+    punctures: list = field(default_factory=list)
+    tank_min: float = math.inf
+    supplied_j: float = 0.0
+    k_steps: int = 0
+
+
+def solve_ik(physics, site: str, target_m: np.ndarray, z_axis: np.ndarray, joints: tuple[str, ...], iters: int = 300) -> np.ndarray:
+    """Damped least squares on position and tool axis; sets qpos and returns it."""
+    import mujoco
+
+    m, d = physics.model, physics.data
+    for _ in range(iters):
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        x = d.site(site).xpos
+        zc = d.site(site).xmat.reshape(3, 3)[:, 2]
+        err = np.concatenate([target_m - x, np.cross(zc, z_axis)])
+        if np.linalg.norm(err) < 1e-9:
+            break
+        jp, jr = physics.site_jacobian(site)
+        j = np.vstack([jp, jr])
+        dq = j.T @ np.linalg.solve(j @ j.T + 1e-6 * np.eye(6), err)
+        d.qpos[:] += dq
+    mujoco.mj_forward(m, d)
+    return d.qpos.copy()
+
+
+def run_impedance(
+    physics,
+    traj: Trajectory,
+    k_v_of_t: Callable[[float], float],
+    stack: tis.TissueStack,
+    entry_m: np.ndarray,
+    axis: np.ndarray,
+    params,
+    tank_params: TankParams,
+    mlog: McapLog | None = None,
+    rot_stiffness_nm_per_rad: float = 60.0,
+    rot_damping_nm_s_per_rad: float = 3.0,
+    seed: int = 0,
+    sensor_noise_n: float = 0.01,
+) -> ImpedanceRun:
+    """The WAM loop at 1 kHz: (2.44)-(2.45) on the tip translation, a fixed-orientation PD
+    on the tool axis, gravity and Coriolis compensation from the plant model."""
+    import mujoco
+
+    from execute.impedance import ImpedanceMemory, impedance_wrench
+
+    m, d = physics.model, physics.data
+    dt = CONTROL_DT_S
+    rng = np.random.default_rng(seed)
+    noise = rng.normal(0.0, sensor_noise_n, (4096, 3))
+    tank = tank_init(tank_params)
+    mem = ImpedanceMemory()
+    run = ImpedanceRun(tank_min=tank.energy_j)
+    tip_site = d.site("tip")
+    tip_id = tip_site.id
+    jp = np.zeros((3, m.nv))
+    jr = np.zeros((3, m.nv))
+    z_d = np.asarray(axis, float)
+    tstate = tis.TissueState()
+    f_tissue = np.zeros(3)
+    prev_depth = None
+    minv_j = np.zeros((3, m.nv))
+    for k in range(traj.n):
+        t = d.time
+        x_d = traj.pos_m[k]
+        v_d = traj.vel_m_per_s[k]
+        a_d = traj.acc_m_per_s2[k]
+        mujoco.mj_jacSite(m, d, jp, jr, tip_id)
+        x = tip_site.xpos.copy()
+        v = jp @ d.qvel
+        w = jr @ d.qvel
+        e = x - x_d
+        de = v - v_d
+        kv = k_v_of_t(t)
+        lam = None
+        if a_d.any():
+            mujoco.mj_solveM(m, d, minv_j, jp)  # rows: (M^-1 J^T)^T
+            lam = np.linalg.inv(jp @ minv_j.T)  # Lambda(x) (2.12), translational block
+        f_c, tank, mem, info = impedance_wrench(e, de, a_d, lam, tank, mem, params, tank_params, (kv, kv, kv), dt)
+        run.supplied_j += float(f_tissue @ (v * dt))
+        zc = tip_site.xmat.reshape(3, 3)[:, 2]
+        m_rot = rot_stiffness_nm_per_rad * np.cross(zc, z_d) - rot_damping_nm_s_per_rad * w
+        d.ctrl[:] = jp.T @ f_c + jr.T @ m_rot + d.qfrc_bias
+        physics.step()
+        # tissue along the insertion axis
+        tip = tip_site.xpos
+        dl = tip - entry_m
+        depth = float(dl @ axis)
+        speed = (depth - prev_depth) / dt if prev_depth is not None else 0.0
+        prev_depth = depth
+        n_before = tstate.n_punctured
+        fa, tstate = tis.axial_force(stack, tstate, depth, speed)
+        if tstate.n_punctured != n_before:
+            run.punctures.append({"t_s": round(t, 4), "layer": stack.layers[n_before].name, "depth_m": round(depth, 5)})
+        f_tissue = fa * axis + tis.lateral_force(stack, tstate, depth, dl - depth * axis)
+        physics.apply_force_at_site("needle", "tip", f_tissue)
+        if tank.energy_j < run.tank_min:
+            run.tank_min = tank.energy_j
+        if k % LOG_EVERY == 0:
+            run.t.append(t)
+            run.x.append(x)
+            run.x_d.append(x_d.copy())
+            run.k_d.append(params.stiffness_c_n_per_m[0] + kv)
+            run.energy.append(tank.energy_j)
+            f_meas = f_tissue + noise[k % len(noise)]
+            run.f.append(f_meas)
+            run.applied.append(info.applied)
+            if mlog is not None:
+                t_ns = physics.time_ns
+                mlog.write("/controller/tank", t_ns, {"energy_j": tank.energy_j, "sigma": tank.sigma, "w": info.wx_t_n.tolist(), "applied": info.applied, "k_v_n_per_m": kv})
+                mlog.write("/controller/setpoint", t_ns, {"x_d_m": x_d.tolist(), "x_ref_m": x_d.tolist(), "x_m": x.tolist()})
+                mlog.write("/sensor/wrench", t_ns, {"force_n": f_meas.tolist(), "torque_nm": [0.0, 0.0, 0.0], "valid": True})
+        run.k_steps = k + 1
+    return run
