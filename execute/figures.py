@@ -1,0 +1,125 @@
+"""Figures like the thesis's Figs. 4.17-4.20 (admittance) and 4.25-4.27 (impedance)."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _mark_regions(ax, regions):
+    colors = {"instant": "gold", "gradual": "tomato", "puncture": "limegreen"}
+    seen = set()
+    for kind, a, b in regions:
+        ax.axvspan(a, b, color=colors[kind], alpha=0.35, lw=0, label=None if kind in seen else f"{kind} change" if kind != "puncture" else "puncture")
+        seen.add(kind)
+
+
+def _mark_states(ax, events):
+    for e in events:
+        ax.axvline(e["t_s"], color="0.7", lw=0.6, ls=":")
+
+
+def admittance_figures(rec: dict, events: list[dict], regions: list[tuple[str, float, float]], out: Path) -> list[str]:
+    """stiffness.png (Fig. 4.17), positions.png (4.18), tracking_error.png (4.19), tank.png (4.20)."""
+    plt = _plt()
+    out = Path(out)
+    t = np.asarray(rec["t"])
+    names = []
+    fig, ax = plt.subplots(figsize=(8, 3))
+    ax.plot(t, rec["kv"], "k")
+    _mark_states(ax, events)
+    for e in events:
+        ax.text(e["t_s"], ax.get_ylim()[1] * 0.95 if ax.get_ylim()[1] else 1, e["to"], rotation=90, fontsize=6, va="top")
+    ax.set(xlabel="t [s]", ylabel="K_v [N/m]", title="Variable stiffness per supervisor state (cf. Fig. 4.17)")
+    fig.tight_layout()
+    fig.savefig(out / "stiffness.png", dpi=110)
+    plt.close(fig)
+    names.append("stiffness.png")
+
+    xd, xr = np.asarray(rec["x_d"]), np.asarray(rec["x_ref"])
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    for i, c in enumerate("xyz"):
+        ax.plot(t, xr[:, i], label=f"x_ref {c}")
+        ax.plot(t, xd[:, i], "--", lw=0.8, label=f"x_d {c}")
+    _mark_states(ax, events)
+    ax.set(xlabel="t [s]", ylabel="position [m]", title="Admittance output vs desired trajectory (cf. Fig. 4.18)")
+    ax.legend(fontsize=6, ncol=3)
+    fig.tight_layout()
+    fig.savefig(out / "positions.png", dpi=110)
+    plt.close(fig)
+    names.append("positions.png")
+
+    err = np.linalg.norm(np.asarray(rec["x"]) - xd, axis=1)
+    fig, ax = plt.subplots(figsize=(8, 3))
+    ax.plot(t, err * 1e3, "k", lw=0.8)
+    ax.axhline(1.1, color="r", ls="--", lw=0.8, label="1.1 mm (thesis)")
+    _mark_states(ax, events)
+    ax.set(xlabel="t [s]", ylabel="|x - x_d| [mm]", title="Tracking error (cf. Fig. 4.19)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "tracking_error.png", dpi=110)
+    plt.close(fig)
+    names.append("tracking_error.png")
+
+    fig, ax = plt.subplots(figsize=(8, 3))
+    _mark_regions(ax, regions)
+    ax.plot(t, rec["energy"], "b")
+    ax.set(xlabel="t [s]", ylabel="T [J]", title="Tank energy; stiffness-change regions marked (cf. Fig. 4.20)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "tank.png", dpi=110)
+    plt.close(fig)
+    names.append("tank.png")
+    return names
+
+
+def impedance_figures(run, out: Path) -> list[str]:
+    """positions.png (Fig. 4.25), stiffness.png (4.26), tank.png (4.27)."""
+    plt = _plt()
+    out = Path(out)
+    t = np.asarray(run.t)
+    x, xd = np.asarray(run.x), np.asarray(run.x_d)
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    for i, c in enumerate("xyz"):
+        ax.plot(t, x[:, i], label=f"{c}")
+        ax.plot(t, xd[:, i], "-.", lw=0.8, label=f"{c} desired")
+    ax.set(xlabel="t [s]", ylabel="position [m]", title="End-effector vs reference (cf. Fig. 4.25)")
+    ax.legend(fontsize=6, ncol=3)
+    fig.tight_layout()
+    fig.savefig(out / "positions.png", dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(8, 3))
+    ax.plot(t, run.k_d, "k")
+    ax.set(xlabel="t [s]", ylabel="K_d [N/m]", title="Desired stiffness, Table 4.1 (cf. Fig. 4.26)")
+    fig.tight_layout()
+    fig.savefig(out / "stiffness.png", dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(8, 3))
+    for p in run.punctures:
+        ax.axvline(p["t_s"], color="limegreen", lw=0.8)
+    ax.plot(t, run.energy, "b")
+    ax.set(xlabel="t [s]", ylabel="T [J]", title="Tank energy during insertion and extraction (cf. Fig. 4.27)")
+    fig.tight_layout()
+    fig.savefig(out / "tank.png", dpi=110)
+    plt.close(fig)
+    err = np.linalg.norm(x - xd, axis=1)
+    fig, ax = plt.subplots(figsize=(8, 3))
+    ax.plot(t, err * 1e3, "k", lw=0.8)
+    ax.set(xlabel="t [s]", ylabel="|x - x_d| [mm]", title="Tracking error")
+    fig.tight_layout()
+    fig.savefig(out / "tracking_error.png", dpi=110)
+    plt.close(fig)
+    return ["positions.png", "stiffness.png", "tank.png", "tracking_error.png"]

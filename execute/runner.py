@@ -1,0 +1,175 @@
+"""Run an execution end to end and write its outputs (run.mcap, execution.json, figures).
+
+Thin orchestration over loop/reproduce/figures; the CLI (cli/execute.py) only
+parses options and hands an output folder.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+from execute.report import EnergyBalance, Event, Execution, NeedleResult, TankSummary, dump, generator_stamp
+
+log = logging.getLogger(__name__)
+
+SAFE_FINAL = ("done", "exception", "teleoperated", "aborted", "stopped", "home", "wait_mount")
+
+
+class ExecuteError(Exception):
+    exit_code = 2
+
+
+def _regions(loop) -> list[tuple[str, float, float]]:
+    out = []
+    kv_prev = 0.0
+    for e in loop.events:
+        cmd = loop.stiffness.get(e["to"])
+        if cmd is None or abs(cmd.k_v_n_per_m - kv_prev) < 1e-9:
+            continue
+        kind = "gradual" if cmd.ramp_s > 0 else "instant"
+        out.append((kind, e["t_s"], e["t_s"] + max(cmd.ramp_s, 0.5)))
+        kv_prev = cmd.k_v_n_per_m
+    for p in loop.punctures[:1]:
+        out.append(("puncture", p["t_s"] - 0.5, p["t_s"] + 0.1))
+    return out
+
+
+def tank_windows(loop) -> list[dict]:
+    """Tank energy change over every marked region (what Fig. 4.20 shows)."""
+    t = np.asarray(loop.rec["t"])
+    e = np.asarray(loop.rec["energy"])
+    out = []
+    for kind, a, b in _regions(loop):
+        i, j = np.searchsorted(t, a), min(np.searchsorted(t, b), len(t) - 1)
+        out.append({"kind": kind, "t0_s": round(a, 3), "t1_s": round(b, 3), "delta_j": float(e[j] - e[max(i - 1, 0)])})
+    return out
+
+
+def _admittance_result(loop, mode, scenario, seed, wall, case_id=None) -> Execution:
+    from execute.admittance import storage_j
+
+    tp = loop.tank_params
+    w_end = storage_j(loop.adm, loop.tank, loop.params, tp, np.zeros(3))
+    stored = w_end - tp.initial_j
+    lost = loop.tank.dissipated_j - loop.tank.stored_dissipation_j
+    final = loop.sup.state
+    reason = next((e.get("reason") for e in reversed(loop.events) if e["to"] == "exception"), None)
+    needles = []
+    reached = {t["needle"]: t for t in loop.tips}
+    for site in loop.needles:
+        r = reached.get(site.task.index)
+        needles.append(NeedleResult(index=site.task.index, reached=r is not None, tip_error_mm=r["tip_error_mm"] if r else None,
+                                    in_tumor=r.get("in_tumor") if r else None))
+    name, dist = loop.min_distance
+    return Execution(
+        generator=generator_stamp(),
+        mode=mode,
+        controller="admittance",
+        case_id=case_id,
+        scenario=scenario,
+        seed=seed,
+        control_rate_hz=1.0 / loop.dt,
+        physics_substeps=loop.physics.substeps,
+        sim_time_s=round(loop.t, 6),
+        wall_time_s=round(wall, 3),
+        tracking_error_max_mm={k: round(v * 1e3, 4) for k, v in sorted(loop.phase_err.items())},
+        tank=TankSummary(initial_j=tp.initial_j, final_j=loop.tank.energy_j, min_j=loop.tank_min, epsilon_j=tp.epsilon_j,
+                         upper_j=tp.upper_j, never_below_epsilon=bool(loop.tank_min > tp.epsilon_j)),
+        energy_balance=EnergyBalance(stored_j=stored, dissipated_j=lost, supplied_j=loop.supplied_j,
+                                     residual_j=stored + lost - loop.supplied_j),
+        final_state=final,
+        safe=final in SAFE_FINAL,
+        reason=reason if final == "exception" else None,
+        events=[Event.model_validate(e) for e in loop.events],
+        needles=needles,
+        punctures=[{k: (float(v) if isinstance(v, np.floating) else v) for k, v in p.items()} for p in loop.punctures],
+        min_obstacle_distance_mm=round(dist * 1e3, 3) if np.isfinite(dist) else None,
+        nearest_obstacle=name,
+    )
+
+
+def _open_log(out: Path):
+    from execute.loop import register_channels
+    from execute.mcaplog import McapLog
+
+    mlog = McapLog.open(out / "run.mcap", profile="isur")
+    register_channels(mlog)
+    return mlog
+
+
+def reproduce(name: str, out: Path, seed: int = 0, scenario: str = "nominal") -> Execution:
+    """``thesis-admittance`` or ``thesis-impedance`` into ``out``; returns the result."""
+    import json
+
+    from execute import figures
+    from execute.scenarios import make_scenario
+
+    out = Path(out)
+    mlog = _open_log(out)
+    t0 = time.perf_counter()
+    try:
+        if name == "thesis-admittance":
+            from execute.reproduce import run_thesis_admittance
+
+            loop = run_thesis_admittance(mlog=mlog, seed=seed, scenario=make_scenario(scenario))
+            wall = time.perf_counter() - t0
+            res = _admittance_result(loop, name, scenario, seed, wall)
+            figures.admittance_figures(loop.rec, loop.events, _regions(loop), out)
+            (out / "tank_windows.json").write_text(json.dumps(tank_windows(loop), indent=2) + "\n")
+        elif name == "thesis-impedance":
+            if scenario != "nominal":
+                raise ExecuteError(f"--scenario {scenario}: the impedance reproduction has no supervisor; use it with thesis-admittance or a plan")
+            from execute.reproduce import run_thesis_impedance
+
+            run, _geo = run_thesis_impedance(mlog=mlog, seed=seed)
+            wall = time.perf_counter() - t0
+            res = _impedance_result(run, seed, wall)
+            figures.impedance_figures(run, out)
+        else:
+            raise ExecuteError(f"--reproduce {name}: unknown (thesis-admittance or thesis-impedance)")
+    finally:
+        mlog.close()
+    (out / "execution.json").write_text(dump(res))
+    return res
+
+
+def _impedance_result(run, seed, wall) -> Execution:
+    from execute.reproduce import T_INSERT_S
+
+    t = np.asarray(run.t)
+    x, xd = np.asarray(run.x), np.asarray(run.x_d)
+    err = np.linalg.norm(x - xd, axis=1)
+    phases = {
+        "to_P0": (0.0, 3.0),
+        "pause_P0": (3.0, T_INSERT_S[0]),
+        "insertion": T_INSERT_S,
+        "extraction": (T_INSERT_S[1], 2 * T_INSERT_S[1] - T_INSERT_S[0]),
+        "rest": (2 * T_INSERT_S[1] - T_INSERT_S[0], 50.0),
+    }
+    track = {k: round(float(err[(t >= a) & (t < b)].max()) * 1e3, 4) for k, (a, b) in phases.items() if ((t >= a) & (t < b)).any()}
+    e = np.asarray(run.energy)
+    return Execution(
+        generator=generator_stamp(),
+        mode="thesis-impedance",
+        controller="impedance",
+        scenario="nominal",
+        seed=seed,
+        control_rate_hz=1000.0,
+        physics_substeps=1,
+        sim_time_s=round(run.k_steps * 1e-3, 6),
+        wall_time_s=round(wall, 3),
+        tracking_error_max_mm=track,
+        tank=TankSummary(initial_j=1.0, final_j=float(e[-1]), min_j=run.tank_min, epsilon_j=0.1, upper_j=10.0,
+                         never_below_epsilon=bool(run.tank_min > 0.1)),
+        energy_balance=EnergyBalance(stored_j=float(e[-1] - 1.0), dissipated_j=0.0, supplied_j=run.supplied_j,
+                                     residual_j=float(e[-1] - 1.0) - run.supplied_j),
+        final_state="done",
+        safe=True,
+        events=[],
+        needles=[],
+        punctures=run.punctures,
+    )
