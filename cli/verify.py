@@ -37,14 +37,14 @@ def supervisor(target: str, out: Path, statechart: Path | None, no_reachability:
     if statechart is not None and len(names) != 1:
         raise CommandError("--statechart needs a single target (needle or suture), not 'all'")
     charts, models = [], {}
-    with progress("model checking", total=len(names), enabled=not as_json) as advance:
-        for name in names:
-            model, rep = verify_chart(name, statechart, reachability=not no_reachability)
-            charts.append(rep)
-            models[name] = model
-            advance(1, f"{name}: {'all hold' if rep.all_hold else 'violations'}")
-    report = build(charts)
-    with atomic_output_dir(out, force) as tmp:
+    with atomic_output_dir(out, force) as tmp:  # refuses a non-empty --out before any work
+        with progress("model checking", total=len(names), enabled=not as_json) as advance:
+            for name in names:
+                model, rep = verify_chart(name, statechart, reachability=not no_reachability)
+                charts.append(rep)
+                models[name] = model
+                advance(1, f"{name}: {'all hold' if rep.all_hold else 'violations'}")
+        report = build(charts)
         atomic_write_text(tmp / "report.json", to_json(report))
         atomic_write_text(tmp / "report.md", to_markdown(report))
         for name, model in models.items():

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from execute.verify.errors import ChartError, ToolError, VerifyError
 from execute.verify.promela import FINAL, Model, load_statechart, translate, translate_file
-from execute.verify.properties import ROLES, Roles, checks_for
+from execute.verify.properties import ROLES, Roles, checks_for, role_events, role_flags
 from execute.verify.report import ChartReport, VerifyReport, build, chart_report, to_json, to_markdown
 from execute.verify.spin import Check, Outcome, check, simulate
 
@@ -25,7 +25,7 @@ SUPERVISORS = ("needle", "suture")
 __all__ = [
     "FINAL", "ROLES", "STATECHARTS", "SUPERVISORS", "ChartError", "ChartReport", "Check", "Model", "Outcome", "Roles",
     "ToolError", "VerifyError", "VerifyReport", "build", "chart_path", "chart_report", "check", "checks_for",
-    "load_statechart", "simulate", "to_json", "to_markdown", "translate", "translate_file", "verify_chart",
+    "load_statechart", "model_for", "role_events", "role_flags", "simulate", "to_json", "to_markdown", "translate", "translate_file", "verify_chart",
 ]
 
 
@@ -39,6 +39,11 @@ def chart_path(name: str) -> Path:
     return path
 
 
+def model_for(chart, roles: Roles, source: str | Path = "<statechart>", **kwargs) -> Model:
+    """Translate ``chart`` with the events and flags its requirements name in the environment."""
+    return translate(chart, source=source, extra_events=role_events(roles), extra_inputs=role_flags(roles), **kwargs)
+
+
 def verify_chart(name: str, path: Path | None = None, roles: Roles | None = None, *,
                  chart=None, reachability: bool = True) -> tuple[Model, ChartReport]:
     """Translate and check one chart (``chart``: an already-loaded, possibly modified, Statechart)."""
@@ -49,6 +54,6 @@ def verify_chart(name: str, path: Path | None = None, roles: Roles | None = None
         roles = ROLES[name]
     if chart is None:
         chart = load_statechart(path)
-    model = translate(chart, source=path)
+    model = model_for(chart, roles, path)
     outcomes = check(model, checks_for(model, roles, reachability=reachability))
     return model, chart_report(name, model, outcomes, path)

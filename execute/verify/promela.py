@@ -277,7 +277,8 @@ def _boolean_shaped(node: ast.AST) -> bool:
 
 
 def translate(chart, source: str | Path = "<statechart>", *, external_events: list[str] | None = None,
-              initial_context: dict[str, bool] | None = None, script: list[tuple[str | None, dict[str, bool]]] | None = None) -> Model:
+              initial_context: dict[str, bool] | None = None, script: list[tuple[str | None, dict[str, bool]]] | None = None,
+              extra_events: tuple[str, ...] = (), extra_inputs: tuple[str, ...] = ()) -> Model:
     """Translate a sismic ``Statechart`` into Promela.
 
     ``external_events``: events the environment may queue (default: every
@@ -285,6 +286,9 @@ def translate(chart, source: str | Path = "<statechart>", *, external_events: li
     ``initial_context``: initial values of chart flags the preamble leaves unset.
     ``script``: instead of a free environment, feed this fixed sequence of
     ``(event or None, inputs)`` (used to compare the model with sismic's interpreter).
+    ``extra_events``/``extra_inputs``: events the components emit and flags they set
+    that the chart may not mention (the requirements name them; a chart that ignores
+    them must still be checked against an environment that produces them).
     """
     from sismic.model import CompoundState, DeepHistoryState, FinalState, OrthogonalState, ShallowHistoryState
 
@@ -498,13 +502,16 @@ def translate(chart, source: str | Path = "<statechart>", *, external_events: li
     init_lines += code.stmts(getattr(sc.state_for(sc.root), "on_entry", None), f"state {sc.root} on entry")
     init_lines += stabilize(sc.root)
 
+    for name in extra_inputs:
+        if name not in chart_flags:
+            code._input(name)
     sent = sorted(set(code.sent))
-    events = [NO_EVENT] + sorted(set(triggers) | set(sent) | set(external_events or []))
+    events = [NO_EVENT] + sorted(set(triggers) | set(sent) | set(external_events or []) | set(extra_events))
     eid = {e: i for i, e in enumerate(events)}
     if len(events) > 255 or len(state_names) > 255:
         raise ChartError(f"{src}: more than 255 states or events")
     if external_events is None:
-        env_events = [e for e in triggers if e not in sent]
+        env_events = sorted({e for e in triggers if e not in sent} | set(extra_events))
     else:
         unknown = sorted(set(external_events) - set(triggers))
         if unknown:

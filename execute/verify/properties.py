@@ -57,6 +57,17 @@ class Roles:
     tension_states: tuple[str, ...] = ()  # suturing: or states in which the arm holds tension
 
 
+def role_events(roles: Roles) -> tuple[str, ...]:
+    """Every event the requirements name (the environment can emit them even if the chart ignores them)."""
+    named = [*roles.exceptions, roles.switch_to_teleop, roles.mount_ack, *roles.recovery_events]
+    return tuple(sorted({e for e in named if e}))
+
+
+def role_flags(roles: Roles) -> tuple[str, ...]:
+    named = [roles.approach_ok_flag, roles.validation_flag, roles.tension_flag]
+    return tuple(sorted({f for f in named if f}))
+
+
 def _ltl(name: str, formula: str, description: str, requirement: str) -> Check:
     return Check(name, formula, "ltl", description, requirement)
 

@@ -120,11 +120,20 @@ def chart_report(chart: str, model: Model, outcomes: list[Outcome], source_path:
         ))
     digest = hashlib.sha256(Path(source_path).read_bytes()).hexdigest() if source_path else ""
     return ChartReport(
-        chart=chart, source=str(model.source), sha256=digest, states=list(model.states), events=list(model.events[1:]),
+        chart=chart, source=_display_path(model.source), sha256=digest, states=list(model.states), events=list(model.events[1:]),
         environment_events=list(model.env_events), chart_flags=list(model.chart_flags), inputs=dict(model.input_sources),
         abstractions=list(model.abstractions), properties=props, reachable=reachable,
         all_hold=all(p.holds for p in props) and all(reachable.values()),
     )
+
+
+def _display_path(source: str) -> str:
+    """Repository-relative path for charts inside the repository (reports do not depend on the checkout)."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        return str(Path(source).resolve().relative_to(root))
+    except ValueError:
+        return str(source)
 
 
 def build(charts: list[ChartReport]) -> VerifyReport:
@@ -182,3 +191,22 @@ def to_markdown(report: VerifyReport) -> str:
 
 def json_schema() -> dict:
     return VerifyReport.model_json_schema(by_alias=True)
+
+
+DOCS_SCHEMA = Path(__file__).resolve().parents[2] / "docs" / "schemas" / "verify_report.schema.json"
+
+
+def render_schema() -> str:
+    return json.dumps(json_schema(), indent=2, sort_keys=True) + "\n"
+
+
+def main() -> int:
+    """``python -m execute.verify.report``: publish the report.json schema under docs/schemas/."""
+    DOCS_SCHEMA.parent.mkdir(exist_ok=True)
+    DOCS_SCHEMA.write_text(render_schema())
+    print(f"wrote {DOCS_SCHEMA}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

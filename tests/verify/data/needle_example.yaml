@@ -27,6 +27,8 @@ statechart:
           - target: teleoperated
             event: switch_to_teleop
         states:
+          - name: task_h
+            type: deep history
           - name: home
             transitions:
               - target: move_to_change
@@ -69,7 +71,7 @@ statechart:
             type: final
       - name: stopped
         transitions:
-          - target: task
+          - target: task_h
             event: task_recovered
             guard: surgeon_validated
           - target: teleoperated
