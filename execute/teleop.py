@@ -26,6 +26,9 @@ of its robot for a candidate force (the step is linear in the force), charges it
 exactly the work that force will do over the step, and refuses (applies zero force) when the
 tank would fall below epsilon. The storage ``H_m + H_s + T_m + T_s`` (2.58) then satisfies
 Proposition 2's inequality (2.62) step by step, up to float rounding; every run logs it.
+The tanks are :mod:`execute.tank`'s (explicit state threaded through the loop; sigma of (2.7)
+is decided on the previous step's energy, so a tank may pass T_max by one step's dissipation);
+the requests, transfers and damping injection of (2.55)-(2.57) live here.
 """
 
 from __future__ import annotations
@@ -254,15 +257,19 @@ def _tissue_force(tp: TissueParams, st: _Tissue, x_s: np.ndarray, v_s: np.ndarra
 # Passivity layer: one side's tank step
 
 
-def _tank_side(th: TankThresholds, tank_j: float, send_j: float, f_des: np.ndarray, f_ext: np.ndarray,
+def _tank_side(tparams, tank, send_j: float, f_des: np.ndarray, f_ext: np.ndarray,
                body: mst.PointMass, v: np.ndarray, extra_damping: float, dt: float):
-    """Implement F_id if the tank can pay for it over the step, else apply zero force.
+    """Implement F_id if the tank can pay for it over the step (2.54), else apply zero force.
 
-    Returns (applied force, next velocity, work done by the tank, cut-off flag).
+    ``tank`` is an :class:`execute.tank.TankState`; ``send_j`` is what it also gives to the
+    other tank this step. Returns (applied force, next velocity, work paid by the tank,
+    cut-off flag).
     """
+    from execute import tank as tk
+
     v1 = mst.velocity_after(body, v, f_des + f_ext, dt, extra_damping)
     work = float(f_des @ v1) * dt
-    if work > tank_j - send_j - th.epsilon_j:
+    if work > 0 and not tk.tank_can_pay(tank, tparams, work + send_j):
         v1 = mst.velocity_after(body, v, f_ext, dt, extra_damping)
         return np.zeros(3), v1, 0.0, True
     return f_des, v1, work, False
@@ -331,6 +338,8 @@ class SwitchResult:
 def run_switch_experiment(coupling: str = "two-layer", params: SwitchParams | None = None,
                           seed: int = 0) -> SwitchResult:
     """Simulate the switch to teleoperation with one coupling; deterministic for a seed."""
+    from execute import tank as tk
+
     if coupling not in COUPLINGS:
         raise TeleopError(f"unknown coupling {coupling!r}; choose one of {', '.join(COUPLINGS)}")
     p = params or SwitchParams()
@@ -350,7 +359,8 @@ def run_switch_experiment(coupling: str = "two-layer", params: SwitchParams | No
     tissue = _Tissue(skin_point_m=x_s0 - p.tissue.depth_at_switch_m * axis, entry_m=None, axis=axis)
     op = mst.OperatorState.start(x_m0, rng)
     two_layer = coupling == "two-layer"
-    tank_m = tank_s = p.tank_initial_j if two_layer else math.nan
+    tparams = tk.TankParams(upper_j=th.max_j, epsilon_j=th.epsilon_j, initial_j=p.tank_initial_j)
+    tank_m = tank_s = tk.tank_init(tparams)
     inj_m = inj_s = 0.0
     latched = False
     t_task: float | None = None
@@ -364,7 +374,7 @@ def run_switch_experiment(coupling: str = "two-layer", params: SwitchParams | No
     def storage() -> float:
         h = 0.5 * p.master.mass_kg * float(v_m @ v_m) + 0.5 * p.slave.mass_kg * float(v_s @ v_s)
         if two_layer:
-            return h + tank_m + tank_s
+            return h + tank_m.energy_j + tank_s.energy_j
         rest = offset if coupling == "rest-length" else np.zeros(3)
         if t < p.t_switch_s:
             return h
@@ -403,28 +413,34 @@ def run_switch_experiment(coupling: str = "two-layer", params: SwitchParams | No
 
         # -- passivity layer (two-layer) or direct application (baselines)
         if two_layer:
-            sig_m, sig_s = tank_m < th.max_j, tank_s < th.max_j
-            req_m, req_s = tank_m < th.request_j, tank_s < th.request_j
-            send_m = p.transfer_rate_w * dt if (req_s and tank_m >= th.available_j) else 0.0
-            send_s = p.transfer_rate_w * dt if (req_m and tank_s >= th.available_j) else 0.0
-            f_m, v_m1, w_m, cut_m = _tank_side(th, tank_m, send_m, f_md, f_h, p.master, v_m, inj_m, dt)
+            e_m, e_s = tank_m.energy_j, tank_s.energy_j
+            # (2.55)-(2.57): a tank below T_req requests; one at or above T_ava sends P_bar
+            send_m = p.transfer_rate_w * dt if (e_s < th.request_j and e_m >= th.available_j) else 0.0
+            send_s = p.transfer_rate_w * dt if (e_m < th.request_j and e_s >= th.available_j) else 0.0
+            f_m, v_m1, w_m, cut_m = _tank_side(tparams, tank_m, send_m, f_md, f_h, p.master, v_m, inj_m, dt)
             if active:
-                f_s, v_s1, w_s, cut_s = _tank_side(th, tank_s, send_s, f_sd, f_e, p.slave, v_s, inj_s, dt)
+                f_s, v_s1, w_s, cut_s = _tank_side(tparams, tank_s, send_s, f_sd, f_e, p.slave, v_s, inj_s, dt)
             else:  # autonomous mode: the slave is locked on its (finished) reference
                 f_s, v_s1, w_s, cut_s = np.zeros(3), np.zeros(3), 0.0, False
             cutoffs += int(cut_m) + int(cut_s)
             d_m = (p.master.damping_n_s_per_m + inj_m) * float(v_m1 @ v_m1) * dt
             d_s = (p.slave.damping_n_s_per_m + inj_s) * float(v_s1 @ v_s1) * dt
-            # (2.56): dissipated energy that a full tank cannot store goes to the other tank
-            recv_m = send_s + (0.0 if sig_s else d_s)
-            recv_s = send_m + (0.0 if sig_m else d_m)
-            new_m = tank_m - w_m - send_m + ((d_m + recv_m) if sig_m else 0.0)
-            new_s = tank_s - w_s - send_s + ((d_s + recv_s) if sig_s else 0.0)
-            tank_m, tank_s = min(new_m, th.max_j), min(new_s, th.max_j)  # surplus is dissipated
+            sig_m, sig_s = tank_m.sigma, tank_s.sigma
+            new_m = tk.tank_step(tank_m, tparams, d_m, w_m)
+            new_s = tk.tank_step(tank_s, tparams, d_s, w_s)
+            # (2.56): dissipated energy that a full tank cannot store goes to the other tank,
+            # which stores it if it is not full itself (else it is dissipated: passive)
+            if not sig_m:
+                new_s = tk.tank_step(replace(new_s, sigma=sig_s), tparams, d_m, 0.0)
+            if not sig_s:
+                new_m = tk.tank_step(replace(new_m, sigma=sig_m), tparams, d_s, 0.0)
+            new_m, new_s = tk.transfer(new_m, new_s, send_m, tparams)
+            new_s, new_m = tk.transfer(new_s, new_m, send_s, tparams)
+            tank_m, tank_s = new_m, new_s
             # damping injection: only when the other tank cannot help (last resort)
             rate = p.injection_rate_n_s_per_m_per_s * dt
-            need_m = tank_m < th.request_j and tank_s < th.available_j
-            need_s = tank_s < th.request_j and tank_m < th.available_j
+            need_m = tank_m.energy_j < th.request_j and tank_s.energy_j < th.available_j
+            need_s = tank_s.energy_j < th.request_j and tank_m.energy_j < th.available_j
             inj_m = min(inj_m + rate, p.injection_max_n_s_per_m) if need_m else max(inj_m - rate, 0.0)
             inj_s = min(inj_s + rate, p.injection_max_n_s_per_m) if need_s else max(inj_s - rate, 0.0)
         else:
@@ -440,7 +456,8 @@ def run_switch_experiment(coupling: str = "two-layer", params: SwitchParams | No
             arr[name][k] = val
         if goal is not None:
             arr["goal"][k] = goal
-        sca["alpha"][k], sca["tm"][k], sca["ts"][k] = alpha, tank_m, tank_s
+        sca["alpha"][k] = alpha
+        sca["tm"][k], sca["ts"][k] = (tank_m.energy_j, tank_s.energy_j) if two_layer else (math.nan, math.nan)
         sca["inj"][k] = inj_m + inj_s
         x_m, v_m, x_s, v_s = x_m + dx_m, v_m1, x_s + dx_s, v_s1
         t = (k + 1) * dt
@@ -643,3 +660,23 @@ def reproduce_thesis_switch(out_dir: Path | str, seed: int = 0, params: SwitchPa
     (out / "switch_report.md").write_text("\n".join(report))
     log.info("thesis-switch written to %s", out)
     return summary
+
+
+def switch_params_from_state(slave_tip_m, needle_axis, depth_m: float, master_m=None,
+                             **overrides: Any) -> SwitchParams:
+    """Switch parameters for a supervisor that detected a miss during an autonomous insertion.
+
+    ``slave_tip_m`` (3,) is the needle tip in the robot base frame at the switch,
+    ``needle_axis`` its insertion direction, ``depth_m`` how deep it is in the tissue;
+    ``master_m`` where the master rests (default: the thesis offset L from the slave).
+    Other SwitchParams fields can be overridden by keyword.
+    """
+    tip = np.asarray(slave_tip_m, float)
+    axis = np.asarray(needle_axis, float)
+    if tip.shape != (3,) or axis.shape != (3,) or not np.linalg.norm(axis) > 0 or not depth_m >= 0:
+        raise TeleopError("switch state needs a (3,) tip, a non-zero (3,) needle axis and depth >= 0")
+    offset = (np.asarray(THESIS_OFFSET_M) if master_m is None else np.asarray(master_m, float) - tip)
+    tissue = replace(overrides.pop("tissue", TissueParams()), depth_at_switch_m=float(depth_m),
+                     axis=tuple(float(a) for a in axis / np.linalg.norm(axis)))
+    return SwitchParams(slave_at_switch_m=tuple(float(v) for v in tip), offset_m=tuple(float(v) for v in offset),
+                        tissue=tissue, **overrides)

@@ -149,7 +149,9 @@ def test_proposition_2_holds_for_random_operators_and_offsets(offset, op, tank0,
     # (2.62) step by step: dH <= F_h . dx_m + F_e . dx_s
     assert np.all(r.balance_residual_j <= tp.BALANCE_TOL_J)
     assert np.all(r.tank_master_j > p.tank.epsilon_j) and np.all(r.tank_slave_j > p.tank.epsilon_j)
-    assert np.all(r.tank_master_j <= p.tank.max_j) and np.all(r.tank_slave_j <= p.tank.max_j)
+    # (2.7) decides sigma on the previous energy: T_max may be passed by one step's dissipation
+    one_step_j = 0.05
+    assert np.all(r.tank_master_j <= p.tank.max_j + one_step_j) and np.all(r.tank_slave_j <= p.tank.max_j + one_step_j)
     # while alpha = 0 no force reaches the slave, so it does not move before alignment
     k_sw = int(round(p.t_switch_s / p.dt_s))
     assert np.all(r.f_s_n[r.alpha == 0.0] == 0.0)
@@ -206,3 +208,18 @@ def test_reproduce_thesis_switch_writes_figures_and_report(tmp_path):
         assert (tmp_path / name).stat().st_size > 0
     report = (tmp_path / "switch_report.md").read_text()
     assert "| two-layer | pd | rest-length |" in report
+
+
+def test_switch_from_a_detected_miss_extracts_and_reinserts():
+    """The hook for the needle supervisor: a tilted needle 25 mm deep, the master 5 cm away."""
+    axis = np.array([0.2, 0.0, -1.0])
+    p = tp.switch_params_from_state([0.1, 0.0, 0.02], axis, 0.025, master_m=[0.12, 0.03, 0.05],
+                                    duration_s=16.0, t_switch_s=0.2)
+    r = tp.run_switch_experiment("two-layer", p, 0)
+    s = r.summary
+    assert s["slave_force_at_switch_n"] == 0.0 and s["max_balance_residual_j"] <= tp.BALANCE_TOL_J
+    u = axis / np.linalg.norm(axis)
+    depth = (r.x_s - (np.asarray(p.slave_at_switch_m) - 0.025 * u)) @ u
+    assert depth.min() < 0 < depth[-1]  # out of the tissue, then back in
+    with pytest.raises(tp.TeleopError):
+        tp.switch_params_from_state([0, 0], axis, 0.01)
