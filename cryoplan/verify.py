@@ -46,6 +46,10 @@ ICEBALL_MODEL_TOL_MM = 0.05
 
 SKIN_TOL_M = constants.GRID_ON_SKIN_TOL_M
 
+MARGIN_SEARCH_M = 0.02
+"""The union boundary is searched up to 20 mm beyond the tumour's bounding box: margins are
+reported exactly up to 20 mm (clinical targets are 5-10 mm) and as at least 20 mm beyond."""
+
 
 @dataclass
 class VerifyReport:
@@ -179,8 +183,8 @@ def _min_margin_m(tumor_mesh, centers, dirs, a, c, spacing: float) -> float:
     import mcubes
     import trimesh
 
-    lo = tumor_mesh.bounds[0] - 0.03
-    hi = tumor_mesh.bounds[1] + 0.03
+    lo = tumor_mesh.bounds[0] - MARGIN_SEARCH_M
+    hi = tumor_mesh.bounds[1] + MARGIN_SEARCH_M
     h = spacing
     shape = tuple(int(np.ceil((hi[k] - lo[k]) / h)) + 1 for k in range(3))
     axes = [lo[k] + h * np.arange(shape[k]) for k in range(3)]
@@ -253,10 +257,12 @@ def verify_plan(case: CryoCase, anatomy: Anatomy, plan: CryoPlan, spacing_m: flo
     voxel_ml = spacing_m**3 * 1e6
     frozen = _union_inside(pts, centers, dirs, a, c)
     tumor_surface = _Surface(tumor)
-    # signed distance to the tumour only where it matters (frozen, or within the margin box)
-    near = frozen.copy()
-    tb_lo, tb_hi = tumor.bounds[0] - margin - spacing_m, tumor.bounds[1] + margin + spacing_m
-    near |= np.all((pts >= tb_lo) & (pts <= tb_hi), axis=1)
+    # signed distance to the tumour only where it can change an answer: inside the tumour box grown
+    # by the margin and the healthy shell; anything farther is outside both by construction
+    def in_box(grow: float) -> np.ndarray:
+        return np.all((pts >= tumor.bounds[0] - grow) & (pts <= tumor.bounds[1] + grow), axis=1)
+
+    near = in_box(margin + spacing_m) | (frozen & in_box(cons.healthy_shell_mm * constants.MM + spacing_m))
     sd_tumor = np.full(len(pts), np.inf)
     sd_tumor[near] = tumor_surface.signed_distance(pts[near])
     in_tumor = sd_tumor <= 0
