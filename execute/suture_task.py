@@ -401,3 +401,48 @@ def run_suture_plan(plan: Any, teleop: bool = False, fixture_rotation: bool = Tr
     return SutureResult(teleop=teleop, fixture_rotation=fixture_rotation, final_state=sup.state,
                         total_time_s=clock, bites=out_bites, motions=motions, transitions=sup.transitions,
                         fixture_rows=fixture_rows)
+
+
+SUTURE_STATE_SCHEMA = {"title": "isur.SutureTransition", "type": "object",
+                       "properties": {"source": {"type": "string"}, "target": {"type": "string"},
+                                      "event": {"type": "string"}, "thread_tensioned": {"type": "boolean"}},
+                       "required": ["source", "target", "event", "thread_tensioned"]}
+SUTURE_BITE_SCHEMA = {"title": "isur.SutureBite", "type": "object",
+                      "properties": {"stitch_index": {"type": "integer"}, "side": {"type": "string"},
+                                     "planned_base_m": {"type": "array"}, "reached_base_m": {"type": "array"},
+                                     "error_m": {"type": "number"}, "tension_before_pull_n": {"type": "number"}},
+                      "required": ["stitch_index", "side", "error_m", "tension_before_pull_n"]}
+
+
+def write_suture_outputs(result: SutureResult, out_dir: Path | str) -> list[str]:
+    """``suture_result.json`` and (with execute.mcaplog) ``suture.mcap`` with /suture/state,
+    /suture/bite and, when teleoperated, /fixture/A and /fixture/B. Returns the file names."""
+    import json
+
+    from execute import teleop as tp
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    doc = {"schema_version": 1, "summary": result.summary(), "bites": result.bites, "motions": result.motions,
+           "transitions": result.transitions, "robot_from_left_camera": ROBOT_FROM_LEFT_CAMERA.tolist()}
+    (out / "suture_result.json").write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n")
+    files = ["suture_result.json"]
+    rows = [("/suture/state", int(round(t["t_s"] * 1e9)), {k: t[k] for k in ("source", "target", "event",
+                                                                              "thread_tensioned")})
+            for t in result.transitions]
+    motion_end = {}
+    for m in result.motions:
+        motion_end.setdefault(m["name"], []).append(m["t_start_s"] + m["duration_s"])
+    for i, b in enumerate(result.bites):
+        ends = motion_end.get("rotate_to_bite", [])
+        t_ns = int(round((ends[i] if i < len(ends) else result.total_time_s) * 1e9))
+        rows.append(("/suture/bite", t_ns, {k: b[k] for k in ("stitch_index", "side", "planned_base_m",
+                                                               "reached_base_m", "error_m",
+                                                               "tension_before_pull_n")}))
+    rows += result.fixture_rows
+    schemas = {"/suture/state": SUTURE_STATE_SCHEMA, "/suture/bite": SUTURE_BITE_SCHEMA}
+    if result.fixture_rows:
+        schemas.update({"/fixture/A": da.FIXTURE_SCHEMA, "/fixture/B": da.FIXTURE_SCHEMA})
+    if tp.write_mcap(rows, out / "suture.mcap", schemas):
+        files.append("suture.mcap")
+    return files

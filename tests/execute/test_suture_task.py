@@ -98,3 +98,16 @@ def test_bad_plans_give_one_line_errors():
     empty["stitches"] = []
     with pytest.raises(stk.SutureTaskError, match="no stitches"):
         stk.load_bites(empty)
+
+
+def test_outputs_round_trip(autonomous, tmp_path):
+    pytest.importorskip("execute.mcaplog")
+    from execute.mcaplog import read_messages
+
+    files = stk.write_suture_outputs(autonomous, tmp_path)
+    assert files == ["suture_result.json", "suture.mcap"]
+    msgs = list(read_messages(tmp_path / "suture.mcap"))
+    states = [m[3] for m in msgs if m[0] == "/suture/state"]
+    assert len(states) == len(autonomous.transitions)
+    assert all(s["thread_tensioned"] for s in states if s["target"] == "pull_thread")
+    assert len([m for m in msgs if m[0] == "/suture/bite"]) == 4
