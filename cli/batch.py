@@ -60,11 +60,11 @@ class RichProgress:
             self.bar.update(self.task, advance=1, **self.counts)
         log.info("%s: %s", task.label, status)
 
-    def message(self, text: str) -> None:
-        if self.bar is not None:
+    def message(self, text: str, level: int = logging.WARNING) -> None:
+        if self.bar is not None and (level >= logging.WARNING or log.isEnabledFor(level)):
             self.bar.console.log(text)
-        else:
-            log.warning(text)
+        elif self.bar is None:
+            log.log(level, text)
 
 
 def run_batch_command(dataset: Path, out: Path, *, stages: list[str], planners: list[str], params: list[str],

@@ -200,7 +200,7 @@ def _distribution_plot(stage_df, metrics: list[str], groups: list[tuple]) -> str
         ax.boxplot(data, showmeans=True)
         ax.set_xticks(range(1, len(labels) + 1), labels, rotation=20, fontsize=7)
         for k, vals in enumerate(data):  # every case as a dot, jittered deterministically
-            x = k + 1 + ((np.arange(len(vals)) % 7) - 3) * 0.03
+            x = k + 1 + (np.linspace(-0.12, 0.12, len(vals)) if len(vals) > 1 else np.zeros(1))
             ax.plot(x, vals, ".", alpha=0.5, color="C1")
         ax.set_title(m.removeprefix("metric."), fontsize=9)
         ax.tick_params(labelsize=7)
@@ -257,18 +257,23 @@ def _comparison(stage_df, metrics: list[str], groups: list[tuple]) -> str:
 def _worst(stage_df, adapter: StageAdapter | None) -> str:
     bad = stage_df[~stage_df["status"].isin(OK_STATUSES)]
     parts = []
-    if adapter and adapter.worst and f"metric.{adapter.worst[0]}" in stage_df:
-        m, direction = adapter.worst
-        col = f"metric.{m}"
-        ranked = stage_df[stage_df[col].notna()].sort_values(col, ascending=(direction == "min"), kind="stable")
-        ranked = ranked.head(N_WORST)
+    keys = [(f"metric.{m}", d) for m, d in (adapter.worst if adapter else ()) if f"metric.{m}" in stage_df]
+    if keys:
+        m, direction = keys[0][0].removeprefix("metric."), keys[0][1]
+        col = keys[0][0]
+        ranked = stage_df[stage_df[col].notna()].sort_values([c for c, _ in keys], ascending=[d == "min" for _, d in keys],
+                                                             kind="stable", na_position="last").head(N_WORST)
         rows = []
         for _, r in ranked.iterrows():
             fig = f"<a href='{_e(r['figure'])}'>figure</a>" if isinstance(r.get("figure"), str) else ""
-            rows.append([_e(r["case_id"]), _e(_group_label(r["planner"], r["param_set"])), _num(r[col]), _e(r["status"]), fig])
+            rows.append([_e(r["case_id"]), _e(_group_label(r["planner"], r["param_set"])),
+                         *[_num(r[c]) for c, _ in keys], _e(r["status"]), fig])
         if rows:
-            parts.append(f"<h3>Worst cases by {_e(m)} ({'lowest' if direction == 'min' else 'highest'} first)</h3>")
-            parts.append(_table(["case", "planner / parameters", m, "status", "figure"], rows, left=2))
+            then = ", then ".join(c.removeprefix("metric.") for c, _ in keys[1:])
+            parts.append(f"<h3>Worst cases by {_e(m)} ({'lowest' if direction == 'min' else 'highest'} first"
+                         f"{', then ' + _e(then) if then else ''})</h3>")
+            parts.append(_table(["case", "planner / parameters", *[c.removeprefix("metric.") for c, _ in keys], "status",
+                                 "figure"], rows, left=2))
     if len(bad):
         rows = [[_e(r["case_id"]), _e(_group_label(r["planner"], r["param_set"])), _e(r["status"]),
                  _e(r.get("error") if isinstance(r.get("error"), str) else r.get("note"))] for _, r in bad.iterrows()]

@@ -86,8 +86,8 @@ class Progress:
 
     def task_done(self, task: Task, status: str) -> None: ...
 
-    def message(self, text: str) -> None:
-        log.info(text)
+    def message(self, text: str, level: int = logging.WARNING) -> None:
+        log.log(level, text)
 
 
 class IgnoreSigint(WorkerPlugin):
@@ -124,8 +124,27 @@ def _stop_on_signals(stop: threading.Event) -> Iterator[None]:
 
 
 @contextlib.contextmanager
+def _quiet_distributed() -> Iterator[None]:
+    """distributed logs at INFO through its own loggers; in this process (the command) only its
+    errors are shown, unless -vv asked for debug output."""
+    logger = logging.getLogger("distributed")
+    old = logger.level
+    if logging.getLogger().getEffectiveLevel() > logging.DEBUG:
+        logger.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        logger.setLevel(old)
+
+
+@contextlib.contextmanager
 def open_client(workers: int | None, scheduler: str | None, worker_retries: int) -> Iterator[Any]:
     """A dask Client on a fresh local cluster (``workers`` processes) or on ``scheduler``."""
+    with _quiet_distributed():
+        yield from _open_client(workers, scheduler, worker_retries)
+
+
+def _open_client(workers: int | None, scheduler: str | None, worker_retries: int) -> Iterator[Any]:
     import dask
     from distributed import Client, LocalCluster
 
@@ -192,8 +211,13 @@ def _infrastructure_failure(task: Task, exc: BaseException, submitted_at: float)
 
 def run_batch(tasks: list[Task], store: Store, *, workers: int | None = None, scheduler: str | None = None,
               timeout_s: float = 900.0, worker_retries: int = 2, retry_failed: bool = False,
-              progress: Progress | None = None, stop: threading.Event | None = None) -> BatchSummary:
-    """Run every task not yet in ``store``; returns counts. See the module docstring."""
+              progress: Progress | None = None, stop: threading.Event | None = None,
+              on_client: Callable[[Any], None] | None = None) -> BatchSummary:
+    """Run every task not yet in ``store``; returns counts. See the module docstring.
+
+    ``on_client(client)`` is called once the cluster is up, before any task is submitted (the
+    benchmark imports the stage on every worker there, so start-up is not timed as work).
+    """
     progress = progress or Progress()
     stop = stop or threading.Event()
     t_start = time.perf_counter()
@@ -233,7 +257,8 @@ def run_batch(tasks: list[Task], store: Store, *, workers: int | None = None, sc
     generator = generator_stamp()
     futures: dict[Any, tuple[Task, float]] = {}
     with _stop_on_signals(stop), open_client(workers, scheduler, worker_retries) as client:
-        progress.message(f"dask: {len(client.scheduler_info().get('workers', {}))} workers at {client.scheduler.address}")
+        progress.message(f"dask: {len(client.scheduler_info().get('workers', {}))} workers at {client.scheduler.address}",
+                         logging.INFO)
 
         def submit(ready: list[Task]) -> None:
             for t in ready:
@@ -284,6 +309,8 @@ def run_batch(tasks: list[Task], store: Store, *, workers: int | None = None, sc
             if status.get(address) != "OK":
                 log.warning("could not restart worker %s (%s); its stuck thread keeps running", address, status)
 
+        if on_client is not None:
+            on_client(client)
         submit(settle_blocked())
         while (futures or waiting) and not stop.is_set():
             n_before = len(futures)

@@ -74,50 +74,64 @@ def run_validate(inp: TaskInput) -> StageOutput:
 
 
 def run_plan(inp: TaskInput) -> StageOutput:
-    """Plan probes with ``cryoplan.planner.plan_case`` and check with ``cryoplan.verify.verify_plan``.
+    """Plan probes with ``cryoplan.planner.plan_case``; the plan is checked by the independent
+    verifier (``cryoplan.verify.verify_plan``; the planner runs it on every plan it returns, and
+    it is run here when an outcome comes without its report).
 
-    Status ``infeasible`` when the planner finds no admissible plan (its blocking constraint goes
-    to the metrics), ``check-failed`` when the independent verifier finds violations.
-    Artifacts: ``plan.json``, ``report.md``, ``plan.png`` (three orthogonal views).
+    Status ``infeasible`` when the planner finds no admissible plan (its blocking constraint is
+    the ``blocking`` metric), ``check-failed`` when the verifier rejects the plan. Metrics: the
+    verifier's (coverage, margins, healthy tissue frozen, clearances, angles), ``n_violations``,
+    the planner's timings. Artifacts: ``plan.json``, ``report.md``, ``diagnostics.json`` and the
+    overview figure ``overview.png`` (``cryoplan.figures.render_overview``).
     """
-    from cryoplan.planner import plan_case
     from cryoplan.plan import plan_to_json
+    from cryoplan.planner import plan_case
     from cryoplan.verify import verify_plan
 
-    from cli.batching.figures import plan_figure_png
-
     case, anatomy = _load(inp)
-    params = {k: v for k, v in inp.params.items() if k not in ("repair", "verify_spacing_m")}
+    params = {k: v for k, v in inp.params.items() if k != "repair"}
     t0 = time.perf_counter()
     outcome = plan_case(case, anatomy, planner=inp.planner or "thesis", params=params or None, seed=inp.seed)
-    plan_runtime = time.perf_counter() - t0
-    diagnostics = _jsonable(getattr(outcome, "diagnostics", {}) or {})
+    metrics: dict = {"plan_runtime_s": time.perf_counter() - t0, "feasible": bool(outcome.feasible)}
+    diagnostics = _jsonable(outcome.diagnostics or {})
+    metrics["timings_s"] = diagnostics.get("timings_s", {})
+    metrics["fcl_queries"] = diagnostics.get("fcl_queries")
     artifacts = {"diagnostics.json": json.dumps(diagnostics, indent=2, sort_keys=True, default=str).encode()}
-    report_md = getattr(outcome, "report_md", "") or ""
-    if report_md:
-        artifacts["report.md"] = report_md.encode()
-    metrics: dict = {"plan_runtime_s": plan_runtime, "feasible": bool(outcome.feasible)}
-    if not outcome.feasible or outcome.plan is None:
-        blocking = diagnostics.get("blocking") or diagnostics.get("blocking_constraint")
+    if outcome.report_md:
+        artifacts["report.md"] = outcome.report_md.encode()
+    plan = outcome.plan if outcome.plan is not None else getattr(outcome, "rejected_plan", None)
+    if plan is None:
+        blocking = diagnostics.get("blocking")
         metrics["blocking"] = None if blocking is None else str(blocking)
-        return StageOutput("infeasible", metrics, artifacts, note=f"infeasible: {blocking}" if blocking else "infeasible")
-    plan = outcome.plan
-    spacing = float(inp.params.get("verify_spacing_m", 5e-4))
-    t0 = time.perf_counter()
-    report = verify_plan(case, anatomy, plan, spacing_m=spacing)
-    metrics["verify_runtime_s"] = time.perf_counter() - t0
+        return StageOutput("infeasible", metrics, artifacts, note=str(diagnostics.get("message", "infeasible")))
+    report = getattr(outcome, "verify", None) or verify_plan(case, anatomy, plan)
     metrics.update(report.metrics)
     metrics["n_violations"] = len(report.violations)
     metrics["violations"] = "; ".join(report.violations)
     artifacts["plan.json"] = plan_to_json(plan).encode()
-    figure = None
-    try:
-        artifacts["plan.png"] = plan_figure_png(anatomy, plan, title=f"{inp.case_id} ({inp.planner})")
-        figure = "plan.png"
-    except Exception as exc:  # noqa: BLE001 - a figure never fails a task
-        log.warning("%s: plan figure failed: %s", inp.case_id, exc)
-    status = "ok" if not report.violations else "check-failed"
-    return StageOutput(status, metrics, artifacts, figure=figure, note="; ".join(report.violations))
+    figure = _overview_png(case, anatomy, plan, f"{inp.case_id} ({plan.planner})")
+    if figure is not None:
+        artifacts["overview.png"] = figure
+    status = "ok" if report.ok else "check-failed"
+    return StageOutput(status, metrics, artifacts, figure="overview.png" if figure is not None else None,
+                       note="; ".join(report.violations))
+
+
+def _overview_png(case, anatomy, plan, title: str) -> bytes | None:
+    """The planner's overview figure as PNG bytes; a figure never fails a task."""
+    import tempfile
+    from pathlib import Path
+
+    from cryoplan.figures import render_overview
+
+    with tempfile.TemporaryDirectory(prefix="isur-batch-fig-") as tmp:
+        path = Path(tmp) / "overview.png"
+        try:
+            render_overview(path, case, anatomy, plan, title=title)
+            return path.read_bytes()
+        except Exception as exc:  # noqa: BLE001
+            log.warning("%s: overview figure failed: %s", case.case_id, exc)
+            return None
 
 
 def _upstream_plan(inp: TaskInput):

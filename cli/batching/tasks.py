@@ -68,7 +68,8 @@ class StageAdapter:
     packages the stage executes (their code is hashed into the task key). ``needs`` is the
     stage whose output this one consumes. ``takes_params``: the stage receives the parameters
     given without a stage prefix (the planner's). ``headline`` lists the metrics of the summary table,
-    ``worst`` is ``(metric, "min" | "max")``: the direction in which a case is worse.
+    ``worst`` lists ``(metric, "min" | "max")`` pairs: the direction in which a case is worse,
+    then tie-breakers.
     """
 
     name: str
@@ -78,7 +79,7 @@ class StageAdapter:
     uses_planner: bool = False
     takes_params: bool = False
     headline: tuple[str, ...] = ()
-    worst: tuple[str, str] | None = None
+    worst: tuple[tuple[str, str], ...] = ()
     description: str = ""
 
 
@@ -88,27 +89,27 @@ def registry() -> dict[str, StageAdapter]:
         "validate": StageAdapter(
             "validate", "cli.batching.stages:run_validate", ("cryoplan",),
             headline=("target_volume_ml", "target_depth_mm", "min_target_to_forbidden_mm", "n_structures"),
-            worst=("min_target_to_forbidden_mm", "min"),
+            worst=(("min_target_to_forbidden_mm", "min"), ("target_depth_mm", "max")),
             description="load the case and its anatomy, report volumes and distances",
         ),
         "plan": StageAdapter(
             "plan", "cli.batching.stages:run_plan", ("cryoplan",), uses_planner=True, takes_params=True,
-            headline=("tumor_coverage", "n_needles", "healthy_frozen_ml.total", "min_margin_mm",
+            headline=("tumor_coverage", "n_needles", "healthy_frozen_ml.total", "healthy_beyond_shell_ml", "min_margin_mm",
                       "n_violations", "plan_runtime_s"),
-            worst=("tumor_coverage", "min"),
+            worst=(("tumor_coverage", "min"), ("n_violations", "max"), ("min_margin_mm", "min")),
             description="plan probes (cryoplan.planner) and check the plan independently (cryoplan.verify)",
         ),
         "bioheat": StageAdapter(
             "bioheat", "cli.batching.stages:run_bioheat", ("cryoplan", "bioheat"), needs="plan", uses_planner=True,
             headline=("lethal_coverage", "healthy_frozen_ml", "n_violations"),
-            worst=("lethal_coverage", "min"),
+            worst=(("lethal_coverage", "min"),),
             description="check the plan with the bioheat simulation (bioheat.check)",
         ),
         "execute": StageAdapter(
             "execute", "cli.batching.stages:run_execute", ("cryoplan", "sutureplan", "execute"), needs="plan",
             uses_planner=True,
             headline=("max_tracking_error_m", "tank_min_j", "n_violations"),
-            worst=("max_tracking_error_m", "max"),
+            worst=(("max_tracking_error_m", "max"),),
             description="execute the plan on the simulated robot (execute)",
         ),
     }

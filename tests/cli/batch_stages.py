@@ -33,9 +33,9 @@ def adapters() -> dict[str, StageAdapter]:
     return {
         "count": StageAdapter("count", "tests.cli.batch_stages:run_count", ("tests.cli.batch_stages",), takes_params=True,
                               headline=("value", "n_bytes"),
-                              worst=("value", "min"), description="test stage"),
+                              worst=(("value", "min"),), description="test stage"),
         "double": StageAdapter("double", "tests.cli.batch_stages:run_double", ("tests.cli.batch_stages",), needs="count",
-                               uses_planner=True, headline=("double",), worst=("double", "max")),
+                               uses_planner=True, headline=("double",), worst=(("double", "max"),)),
     }
 
 

@@ -81,7 +81,7 @@ class Recorder(Progress):
     def task_done(self, task, status):
         self.statuses[task.label] = status
 
-    def message(self, text):
+    def message(self, text, level=None):
         self.messages.append(text)
 
 

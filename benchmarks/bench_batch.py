@@ -1,0 +1,86 @@
+"""Batch scaling: throughput of 2 local workers relative to 1 worker on the planning stage,
+both measured in this process on the same tasks (the issue's goal: at least 1.7x on a 2-core machine).
+
+    .venv/bin/python benchmarks/bench_batch.py [--cases N] [--planner thesis] [--repeat 1]
+
+Each run uses a fresh store and a fresh local cluster; before the clock starts, every worker
+imports the planner and the verifier (start-up is not work). The makespan is from the first
+submission to the last task's finish (the workers' clocks, same machine), so it includes the
+orchestration (payloads, results back, records written) but not cluster start and shutdown.
+The machine's load average is printed too: other processes on the two cores slow the 2-worker
+run more than the 1-worker run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from cli.batching.runner import run_batch  # noqa: E402
+from cli.batching.store import Store  # noqa: E402
+from cli.batching.tasks import build_tasks, discover_cases, registry  # noqa: E402
+
+PHANTOMS = ROOT / "datasets" / "phantoms"
+
+
+def _warm(client) -> None:
+    def imports() -> None:
+        import cryoplan.figures  # noqa: F401
+        import cryoplan.planner  # noqa: F401
+        import cryoplan.verify  # noqa: F401
+
+    client.run(imports)
+
+
+def run(tasks, workers: int) -> dict:
+    with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
+        store = Store.open(Path(tmp) / "out")
+        t_submit = {}
+
+        def on_client(client) -> None:
+            _warm(client)
+            t_submit["t"] = time.time()
+
+        summary = run_batch(tasks, store, workers=workers, timeout_s=1800, on_client=on_client)
+        records = store.records()
+    if summary.ran != len(tasks):
+        raise SystemExit(f"{workers} workers: only {summary.ran} of {len(tasks)} tasks ran")
+    makespan = max(r.finished_at for r in records) - t_submit["t"]
+    busy = sum(r.runtime_s for r in records)
+    return {"workers": workers, "makespan_s": makespan, "tasks_per_min": 60 * len(tasks) / makespan,
+            "task_s_sum": busy, "statuses": summary.statuses}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", type=int, default=10, help="phantom cases (from datasets/phantoms)")
+    ap.add_argument("--planner", default="thesis")
+    ap.add_argument("--repeat", type=int, default=1, help="pairs of runs (1 worker, then 2 workers)")
+    a = ap.parse_args()
+    cases = discover_cases(PHANTOMS)[: a.cases]
+    tasks = build_tasks(cases, ["plan"], [a.planner], [{}], 0, registry())
+    print(f"plan stage, planner {a.planner}, {len(tasks)} phantom cases, {os.cpu_count()} CPU cores, "
+          f"load average before {os.getloadavg()[0]:.2f}")
+    ratios = []
+    for i in range(a.repeat):
+        one = run(tasks, 1)
+        print(f"  1 worker : makespan {one['makespan_s']:.1f} s, {one['tasks_per_min']:.2f} tasks/min "
+              f"(sum of task times {one['task_s_sum']:.1f} s) {one['statuses']}  load {os.getloadavg()[0]:.2f}")
+        two = run(tasks, 2)
+        print(f"  2 workers: makespan {two['makespan_s']:.1f} s, {two['tasks_per_min']:.2f} tasks/min "
+              f"(sum of task times {two['task_s_sum']:.1f} s) {two['statuses']}  load {os.getloadavg()[0]:.2f}")
+        ratios.append(two["tasks_per_min"] / one["tasks_per_min"])
+        print(f"throughput 2 workers / 1 worker: {ratios[-1]:.2f}x (goal >= 1.7x)")
+    if len(ratios) > 1:
+        print(f"over {len(ratios)} pairs: min {min(ratios):.2f}x, max {max(ratios):.2f}x")
+
+
+if __name__ == "__main__":
+    main()
