@@ -29,14 +29,16 @@ def _size(value: str) -> tuple[int, int]:
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed (same seed, same pads, byte for byte).")
 @click.option("--spacing-mm", type=click.FloatRange(0.5, 50), default=5.0, show_default=True, help="Stitch spacing for the truth.")
 @click.option("--bite-mm", type=click.FloatRange(0.5, 50), default=5.0, show_default=True, help="Bite for the truth.")
+@click.option("--image-format", type=click.Choice(["png", "jpg"]), default="png", show_default=True,
+              help="png: lossless; jpg: quality 95 without chroma subsampling (compact examples).")
 @force_option
 @json_option
 def make_suture_pads(out: Path, kinds: str, count: int, size: str, seed: int, spacing_mm: float, bite_mm: float,
-                     force: bool, as_json: bool) -> None:
+                     image_format: str, force: bool, as_json: bool) -> None:
     """Render stereo pairs of textured suture pads with straight, curved and irregular wounds.
 
     Each pad is a case folder for `isur plan suture` (case.yaml, calib.json, left.png,
-    right.png) plus truth.json: the wound edges and the expected stitch points computed from the
+    right.png, or .jpg) plus truth.json: the wound edges and the expected stitch points computed from the
     rendered geometry. Pads lie 200-400 mm from a convergent rig with a 50-120 mm baseline;
     rendering is exact for planar pads (per-pixel ray-plane intersection through the cameras'
     distortion).
@@ -57,7 +59,7 @@ def make_suture_pads(out: Path, kinds: str, count: int, size: str, seed: int, sp
                 pad_seed = seed * 1000 + ki * 100 + i
                 name = f"{kind}-{i:02d}"
                 pad = make_pad(kind, pad_seed, wh, spacing_mm, bite_mm, name=name)
-                write_pad(pad, tmp / name)
+                write_pad(pad, tmp / name, image_format)
                 w = pad.truth.wound
                 rows.append({"name": name, "kind": kind, "seed": pad_seed, "stitches": len(pad.truth.stitches),
                              "length_mm": round(w.length_mm, 3) if w else 0.0,

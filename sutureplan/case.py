@@ -263,6 +263,8 @@ def case_file(path: Path) -> Path:
 
 def load_case(path: Path) -> LoadedCase:
     """Load and validate a suture case folder (or its ``case.yaml``)."""
+    if not Path(path).exists():
+        raise SutureCaseError(f"{path}: case folder or case.yaml not found")
     file = case_file(path)
     folder = file.parent
     data = _read_yaml(file)

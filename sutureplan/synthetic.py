@@ -604,15 +604,25 @@ def make_pad(kind: WoundKind, seed: int, size: tuple[int, int] = (1280, 960), sp
     return Pad(name or f"{kind}-{seed}", case, scene.calibration, left, right, truth, scene, wound_geom)
 
 
-def write_pad(pad: Pad, folder: Path) -> Path:
-    """Write a pad as a case folder: case.yaml, calib.json, left.png, right.png, truth.json."""
+def write_pad(pad: Pad, folder: Path, image_format: Literal["png", "jpg"] = "png") -> Path:
+    """Write a pad as a case folder: case.yaml, calib.json, left/right images, truth.json.
+
+    ``jpg`` (quality 95, no chroma subsampling) makes compact example cases;
+    ``png`` is lossless.
+    """
     import cv2
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    write_case(folder, pad.case, pad.calibration)
-    for name, img in (("left.png", pad.left_bgr), ("right.png", pad.right_bgr)):
-        if not cv2.imwrite(str(folder / name), img, [cv2.IMWRITE_PNG_COMPRESSION, 9]):
+    names = ImagePair(left=f"left.{image_format}", right=f"right.{image_format}")
+    case = pad.case.model_copy(update={"images": names})
+    write_case(folder, case, pad.calibration)
+    if image_format == "png":
+        params = [cv2.IMWRITE_PNG_COMPRESSION, 9]
+    else:
+        params = [cv2.IMWRITE_JPEG_QUALITY, 95, cv2.IMWRITE_JPEG_SAMPLING_FACTOR, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444]
+    for name, img in ((names.left, pad.left_bgr), (names.right, pad.right_bgr)):
+        if not cv2.imwrite(str(folder / name), img, params):
             raise OSError(f"{folder / name}: could not write image")
     (folder / "truth.json").write_text(json.dumps(pad.truth.model_dump(mode="json"), indent=2, sort_keys=True) + "\n")
     return folder
