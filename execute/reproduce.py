@@ -38,17 +38,35 @@ ADMITTANCE_STIFFNESS = {
 PHANTOM_LAYERS = (tis.SKIN, tis.FAT, tis.KIDNEY, tis.TUMOR)
 
 
-def admittance_phantom_site(entry_m=(0.0, 0.0, 0.05), direction=(0.0, 0.0, -1.0), depth_to_tumor_center_m=0.055):
+PHANTOM_TUMOR_RADIUS_M = 0.012
+
+
+def admittance_phantom_site(entry_m=(0.0, 0.0, 0.05), direction=(0.0, 0.0, -1.0), depth_to_tumor_center_m=0.055,
+                            registration_error=None):
+    """The layered phantom of the admittance reproduction: flat layers (skin 3 mm, fat 15 mm,
+    kidney 20 mm, tumour 30 mm) under ``entry_m``, and a spherical tumour of radius 12 mm
+    centred on the planned tip. With a registration error the robot believes the plan
+    ``error @ true`` while layers and tumour stay put."""
     from execute.loop import NeedleSite
+    from execute.registration import transform_dirs, transform_points
 
     u = np.asarray(direction, float)
     u = u / np.linalg.norm(u)
     e = np.asarray(entry_m, float)
+    center = e + depth_to_tumor_center_m * u
     stack = tis.TissueStack(PHANTOM_LAYERS)
-    tops = stack.tops_m
-    tumor = (float(tops[3]), float(tops[3] + PHANTOM_LAYERS[3].thickness_m))
-    task = NeedleTask(0, e, e + depth_to_tumor_center_m * u, u)
-    return NeedleSite(task=task, entry_true_m=e, stack=stack, tumor_depth_range_m=tumor)
+    if registration_error is not None:
+        e_b = transform_points(registration_error, e)[0]
+        u_b = transform_dirs(registration_error, u)[0]
+    else:
+        e_b, u_b = e, u
+    task = NeedleTask(0, e_b, e_b + depth_to_tumor_center_m * u_b, u_b)
+    # tumour along the believed line: sphere-line intersection, depths from the believed entry
+    oc = e_b - center
+    b = float(oc @ u_b)
+    disc = b * b - (float(oc @ oc) - PHANTOM_TUMOR_RADIUS_M**2)
+    tumor = None if disc < 0 else (-b - disc**0.5, -b + disc**0.5)
+    return NeedleSite(task=task, entry_true_m=e_b, stack=stack, tumor_depth_range_m=tumor)
 
 
 def run_thesis_admittance(mlog=None, seed: int = 0, scenario=None):
@@ -57,17 +75,19 @@ def run_thesis_admittance(mlog=None, seed: int = 0, scenario=None):
     from execute.scene import isur_scene
     from execute.sim import Physics
     from execute.tank import TankParams
+    from execute.trajectory import Limits
 
     physics = Physics.from_xml(isur_scene(CONTROL_DT_S), CONTROL_DT_S)
     loop = AdmittanceLoop(
         physics=physics,
-        needles=[admittance_phantom_site()],
+        needles=[admittance_phantom_site(registration_error=(scenario or Scenario()).registration_error)],
         stiffness=ADMITTANCE_STIFFNESS,
         tank_params=TankParams(upper_j=10.0, epsilon_j=0.1, initial_j=1.0),
         scenario=scenario or Scenario(),
         seed=seed,
         mlog=mlog,
         contact_offset_m=-0.003,
+        limits=Limits(0.05, 0.1),
     )
     loop.run(max_s=200.0)
     return loop

@@ -1,0 +1,125 @@
+"""The thesis reproductions (ch. 4.3.3) and the fault scenarios, run as the CLI runs them."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from execute import runner
+from execute.mcaplog import read_messages
+from execute.report import SCHEMA_PATH, execution_json_schema
+
+
+@pytest.fixture(scope="module")
+def admittance(tmp_path_factory):
+    out = tmp_path_factory.mktemp("adm")
+    res = runner.reproduce("thesis-admittance", out, seed=0)
+    return out, res
+
+
+def test_admittance_tracking_error_during_insertion_below_thesis_bound(admittance):
+    _, res = admittance
+    assert res.final_state == "done" and res.safe
+    assert res.tracking_error_max_mm["penetrate"] < 1.1  # Fig. 4.19: below 0.0011 m in phase E
+    assert res.needles[0].reached
+
+
+def test_admittance_energy_balance_and_tank_floor(admittance):
+    _, res = admittance
+    scale = abs(res.energy_balance.supplied_j) + res.tank.initial_j
+    assert abs(res.energy_balance.residual_j) < 1e-9 * scale
+    assert res.tank.never_below_epsilon and res.tank.min_j > res.tank.epsilon_j
+
+
+def test_tank_falls_at_instant_rises_at_gradual_and_at_puncture(admittance):
+    out, _ = admittance
+    windows = json.loads((out / "tank_windows.json").read_text())
+    instant = [w["delta_j"] for w in windows if w["kind"] == "instant"]
+    gradual = [w["delta_j"] for w in windows if w["kind"] == "gradual"]
+    puncture = [w["delta_j"] for w in windows if w["kind"] == "puncture"]
+    assert len(instant) == 2 and all(d < 0 for d in instant)
+    # gradual changes under a load (the first one, with no load, only sees sensor noise)
+    assert len(gradual) == 3 and all(d > 0 for d in gradual[1:])
+    assert puncture and puncture[0] > 0
+
+
+def test_mcap_has_the_channels_and_schemas(admittance):
+    out, res = admittance
+    topics, schemas = {}, {}
+    for topic, schema, t_ns, msg in read_messages(out / "run.mcap"):
+        topics[topic] = topics.get(topic, 0) + 1
+        schemas[topic] = schema
+        if topic == "/controller/tank":
+            assert {"energy_j", "sigma", "w"} <= set(msg)
+    assert schemas["/tool/pose"] == "foxglove.PoseInFrame"
+    assert schemas["/supervisor/log"] == "foxglove.Log"
+    for t in ("/controller/tank", "/controller/setpoint", "/sensor/wrench", "/supervisor/state", "/monitor"):
+        assert topics.get(t, 0) > 0, t
+    assert topics["/supervisor/state"] == len(res.events)
+
+
+def test_mcap_cut_short_is_readable_up_to_the_cut(admittance, tmp_path):
+    out, _ = admittance
+    data = (out / "run.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2 + 13])
+    times = [t for topic, _, t, _ in read_messages(cut) if topic == "/controller/tank"]
+    assert len(times) > 100 and times == sorted(times)
+
+
+def test_execution_json_matches_published_schema(admittance):
+    import jsonschema
+
+    out, _ = admittance
+    assert json.loads(SCHEMA_PATH.read_text()) == execution_json_schema(), "run: python -m execute.report"
+    jsonschema.validate(json.loads((out / "execution.json").read_text()), execution_json_schema())
+
+
+def test_same_seed_same_run(admittance, tmp_path):
+    out, _ = admittance
+    res2 = runner.reproduce("thesis-admittance", tmp_path, seed=0)
+    a = json.loads((out / "execution.json").read_text())
+    b = json.loads((tmp_path / "execution.json").read_text())
+    for d in (a, b):
+        d.pop("wall_time_s")
+        d.pop("generator")
+    assert a == b
+    assert res2.final_state == "done"
+
+
+FAULTS = {
+    "force-spike": "force_limit",
+    "tumor-miss": "tumor_miss",
+    "needle-bend": "needle_bending",
+    "sensor-dropout": "sensor_dropout",
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", sorted(FAULTS))
+def test_fault_ends_in_safe_state_and_the_log_says_why(scenario, tmp_path):
+    res = runner.reproduce("thesis-admittance", tmp_path, seed=1, scenario=scenario)
+    assert res.final_state == "exception" and res.safe
+    assert res.events[-1].event == FAULTS[scenario] and res.reason
+    logs = [m["message"] for topic, _, _, m in read_messages(tmp_path / "run.mcap") if topic == "/supervisor/log"]
+    assert any(FAULTS[scenario] in m and res.reason in m for m in logs)
+    # halted: the tool does not move after the exception
+    sp = [(t, m["x_m"]) for topic, _, t, m in read_messages(tmp_path / "run.mcap") if topic == "/controller/setpoint"]
+    t_exc = res.events[-1].t_s
+    after = np.array([x for t, x in sp if t * 1e-9 > t_exc + 0.2])
+    assert len(after) > 10 and np.ptp(after, axis=0).max() < 2e-4
+    assert res.tank.never_below_epsilon
+
+
+@pytest.mark.slow
+def test_impedance_reproduction(tmp_path):
+    res = runner.reproduce("thesis-impedance", tmp_path, seed=0)
+    assert res.tank.never_below_epsilon
+    # stable: back at P0 and at rest at the end, no divergence
+    assert res.tracking_error_max_mm["rest"] < 0.2
+    assert max(res.tracking_error_max_mm.values()) < 5.0
+    assert [p["layer"] for p in res.punctures] == ["skin_wax", "kidney_wax", "tumor_wax"]
+    for f in ("positions.png", "stiffness.png", "tank.png", "run.mcap", "execution.json"):
+        assert (tmp_path / f).exists()
