@@ -237,6 +237,8 @@ class _Code:
                 if not call.args or not isinstance(call.args[0], ast.Constant) or not isinstance(call.args[0].value, str):
                     raise ChartError(f"{self.source}: {where}: send() needs a literal event name")
                 ev = call.args[0].value
+                if any(k.arg == "delay" for k in call.keywords):
+                    raise ChartError(f"{self.source}: {where}: delayed send() (timed events) cannot be modelled")
                 self.sent.append(ev)
                 return [f"PUSH({_EVENT_PLACEHOLDER}{ev}{_EVENT_PLACEHOLDER});"]
             if fname == "notify":
