@@ -607,19 +607,21 @@ def comparison_table(summaries: dict[str, dict[str, Any]]) -> str:
 
 
 def reproduce_thesis_switch(out_dir: Path | str, seed: int = 0, params: SwitchParams | None = None,
-                            write_logs: bool = True) -> dict[str, Any]:
+                            write_logs: bool = True, results: dict[str, SwitchResult] | None = None) -> dict[str, Any]:
     """Run the thesis ch. 4.3.3 switch with the three couplings; write figures, report, logs.
 
     Writes ``fig_4_21_positions.png``, ``fig_4_22_z_detail.png``, ``fig_4_23_tanks.png``,
     ``fig_switch_forces.png``, ``switch_report.md``, ``switch_summary.json`` and (when
     execute.mcaplog is there) ``teleop_<coupling>.mcap``. Returns the summary dict.
+    ``results`` reuses runs already made with the same ``params`` and ``seed``.
     """
     from execute import teleop_figures as figs
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     p = params or SwitchParams()
-    results = {c: run_switch_experiment(c, p, seed) for c in COUPLINGS}
+    if results is None:
+        results = {c: run_switch_experiment(c, p, seed) for c in COUPLINGS}
     summaries = {c: r.summary for c, r in results.items()}
     files = figs.switch_figures(results, out)
     logs = []

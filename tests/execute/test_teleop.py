@@ -199,9 +199,8 @@ def test_bad_parameters_raise_one_line_errors():
         dataclasses.replace(mst.OperatorParams(), align_behaviour="panic")
 
 
-@pytest.mark.slow
-def test_reproduce_thesis_switch_writes_figures_and_report(tmp_path):
-    summary = tp.reproduce_thesis_switch(tmp_path, seed=0)
+def test_reproduce_thesis_switch_writes_figures_and_report(tmp_path, thesis_runs):
+    summary = tp.reproduce_thesis_switch(tmp_path, seed=0, results=thesis_runs)
     assert all(summary["checks"].values()), summary["checks"]
     for name in ("fig_4_21_positions.png", "fig_4_22_z_detail.png", "fig_4_23_tanks.png",
                  "fig_switch_forces.png", "switch_report.md", "switch_summary.json"):
