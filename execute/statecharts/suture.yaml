@@ -9,7 +9,9 @@ statechart:
         maps each state to a motion of the right arm, which holds the Endo Stitch, and of the
         left arm, which handles the thread) and sets the context flags;
       - one shallow-history pseudo-state (`suturing_history`), the resume point after a
-        validated recovery or after teleoperation.
+        validated recovery or after teleoperation; it is reached only through `resuming`,
+        whose exit is guarded by thread_tensioned, so that history cannot re-enter
+        pull_thread with a slack thread.
     One pass through approach_over_wound .. pull_thread is one bite (half a stitch): the
     right bite, then the left bite of the same stitch, then the next stitch.
     Events and who emits them:
@@ -17,7 +19,8 @@ statechart:
         resume_autonomous, abort
       trajectory generator: move_finished (end of a planned or linear motion)
       Endo Stitch driver: needle_switched (the needle has passed to the other jaw)
-      thread arm: thread_hooked (the left gripper holds the thread)
+      thread arm: thread_hooked (the left gripper holds the thread, also sent when it has
+        re-tensioned the thread after a recovery)
       monitors: force_limit, tension_lost (thread tension below its minimum while pulling),
         plan_failed (no collision-free SE(3) x SE(3) path)
     Context flags (set by the Python side before it sends an event):
@@ -25,7 +28,7 @@ statechart:
         tension is above its minimum). It guards the start of the task and every pull, so
         "the thread arm is in tension before each pull" holds by construction and can be
         checked on the chart: pull_thread is entered only through a transition guarded by
-        thread_tensioned.
+        thread_tensioned, directly or through the history behind `resuming`.
       more_bites: bites of the plan remain after the current one.
   preamble: |
     thread_tensioned = False
@@ -88,7 +91,7 @@ statechart:
                 guard: not more_bites
       - name: exception
         transitions:
-          - target: suturing_history
+          - target: resuming
             event: task_recovered
           - target: teleoperated
             event: switch_to_teleop
@@ -96,8 +99,17 @@ statechart:
             event: abort
       - name: teleoperated
         transitions:
-          - target: suturing_history
+          - target: resuming
             event: resume_autonomous
+          - target: aborted
+            event: abort
+      - name: resuming
+        transitions:
+          - target: suturing_history
+            event: thread_hooked
+            guard: thread_tensioned
+          - target: teleoperated
+            event: switch_to_teleop
           - target: aborted
             event: abort
       - name: done

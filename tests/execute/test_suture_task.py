@@ -111,3 +111,27 @@ def test_outputs_round_trip(autonomous, tmp_path):
     assert len(states) == len(autonomous.transitions)
     assert all(s["thread_tensioned"] for s in states if s["target"] == "pull_thread")
     assert len([m for m in msgs if m[0] == "/suture/bite"]) == 4
+
+
+def test_recovery_cannot_re_enter_the_pull_with_a_slack_thread():
+    """Exception during the pull, validated recovery: history resumes only under tension."""
+    sup = stk.SutureSupervisor()
+    sup.set_flag("thread_tensioned", True)
+    sup.set_flag("more_bites", True)
+    for ev in ("start", "move_finished", "move_finished", "move_finished", "needle_switched", "thread_hooked"):
+        sup.send(ev, 0.0)
+    assert sup.state == "pull_thread"
+    sup.set_flag("thread_tensioned", False)
+    sup.send("force_limit", 1.0)
+    sup.send("task_recovered", 2.0)
+    assert sup.state == "resuming"
+    sup.send("thread_hooked", 3.0)  # slack: the guard holds the chart
+    assert sup.state == "resuming"
+    sup.set_flag("thread_tensioned", True)
+    sup.send("thread_hooked", 4.0)
+    assert sup.state == "pull_thread"
+    sup.send("switch_to_teleop", 5.0)
+    assert sup.state == "teleoperated"
+    sup.set_flag("thread_tensioned", False)
+    sup.send("resume_autonomous", 6.0)
+    assert sup.state == "resuming"
