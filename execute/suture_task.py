@@ -446,3 +446,26 @@ def write_suture_outputs(result: SutureResult, out_dir: Path | str) -> list[str]
     if tp.write_mcap(rows, out / "suture.mcap", schemas):
         files.append("suture.mcap")
     return files
+
+
+SAFE_FINAL = ("done", "exception", "teleoperated", "aborted")
+
+
+def is_suture_plan_file(path: Path | str) -> bool:
+    """Whether a plan file is a suture plan (left-camera stitches) rather than a cryo plan."""
+    import json
+
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    return isinstance(data, dict) and data.get("frame") == "left_camera" and "stitches" in data
+
+
+def execute_suture_plan_file(plan_path: Path | str, out_dir: Path | str, *, teleop: bool = False,
+                             fixture_rotation: bool = True, seed: int = 0) -> dict[str, Any]:
+    """Load ``suture_plan.json``, run the task, write its outputs; a summary for the CLI."""
+    plan = load_suture_plan(plan_path)
+    res = run_suture_plan(plan, teleop=teleop, fixture_rotation=fixture_rotation, seed=seed, source=str(plan_path))
+    files = write_suture_outputs(res, out_dir)
+    return {**res.summary(), "safe": res.final_state in SAFE_FINAL, "files": files}

@@ -682,3 +682,27 @@ def switch_params_from_state(slave_tip_m, needle_axis, depth_m: float, master_m=
                      axis=tuple(float(a) for a in axis / np.linalg.norm(axis)))
     return SwitchParams(slave_at_switch_m=tuple(float(v) for v in tip), offset_m=tuple(float(v) for v in offset),
                         tissue=tissue, **overrides)
+
+
+REPRODUCE_TARGETS = ("thesis-switch", "thesis-fixtures")
+
+
+def reproduce_target(name: str, out_dir: Path | str, seed: int = 0) -> dict[str, Any]:
+    """``thesis-switch`` or ``thesis-fixtures`` into ``out_dir``; a summary with ``ok``.
+
+    ``ok`` is False when a done-when check of the target fails (the CLI exits 4).
+    """
+    if name == "thesis-switch":
+        s = reproduce_thesis_switch(out_dir, seed=seed)
+        return {"target": name, "ok": all(s["checks"].values()), "checks": s["checks"],
+                "couplings": s["couplings"], "figures": s["figures"], "logs": s["logs"]}
+    if name == "thesis-fixtures":
+        from execute import dual_arm
+
+        s = dual_arm.reproduce_thesis_fixtures(out_dir, seed=seed)
+        b = s["rotation_benefit"]
+        checks = {"every_rotation_satisfies_prop_4": s["every_rotation_satisfies_prop_4"],
+                  "rotation_reaches_the_path_sooner_on_average": b["mean_on_s"] < b["mean_off_s"]}
+        return {"target": name, "ok": all(checks.values()), "checks": checks, "rotation_benefit": b,
+                "figures": s["figures"], "logs": s["logs"]}
+    raise TeleopError(f"unknown reproduction target {name!r}; choose one of {', '.join(REPRODUCE_TARGETS)}")
