@@ -132,6 +132,28 @@ def fixture_figures(runs: dict[str, Any], stats: dict[str, Any], out: Path) -> l
     files.append("fig_4_38_paths.png")
 
     r = runs["on"]
+    c0 = r.obstacle_centres_m[0] if len(r.obstacle_centres_m) else np.zeros(3)
+    g0 = r.obstacle_radii_m[0] if len(r.obstacle_radii_m) else 0.02
+    near = np.linalg.norm(r.x_a_m - c0, axis=1) <= g0 * 1.05
+    fig, ax = plt.subplots(figsize=(7, 6))
+    ax.plot(r.x_a_m[:, 0], r.x_a_m[:, 1], "k:", lw=1, label="master A")
+    idx = np.nonzero(near)[0][::max(1, int(near.sum()) // 30)]
+    ax.quiver(r.x_a_m[idx, 0], r.x_a_m[idx, 1], r.f_ast_a_n[idx, 0], r.f_ast_a_n[idx, 1], color="m", scale=40,
+              width=0.004, label="standard assistive force")
+    ax.quiver(r.x_a_m[idx, 0], r.x_a_m[idx, 1], r.f_rot_a_n[idx, 0], r.f_rot_a_n[idx, 1], color="b", scale=40,
+              width=0.004, label="rotated assistive force")
+    ax.add_patch(plt.Circle(c0[:2], g0, color="0.5", alpha=0.15))
+    ax.plot(r.path_a_m[:, 0], r.path_a_m[:, 1], "k-", lw=2, label="path A")
+    ax.set_xlim(c0[0] - 1.3 * g0, c0[0] + 1.3 * g0)
+    ax.set_ylim(c0[1] - 1.6 * g0, c0[1] + 1.3 * g0)
+    ax.set_aspect("equal")
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title("Master A inside the repulsive field: standard vs rotated force (cf. Fig. 4.39)")
+    fig.tight_layout()
+    fig.savefig(out / "fig_4_39_zoom.png", dpi=110)
+    plt.close(fig)
+    files.append("fig_4_39_zoom.png")
+
     fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for ax, fa, fr, nme in ((axes[0], r.f_ast_a_n, r.f_rot_a_n, "A"), (axes[1], r.f_ast_b_n, r.f_rot_b_n, "B")):
         for i, (lab, col) in enumerate(zip("xyz", ("r", "g", "b"))):
