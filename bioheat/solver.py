@@ -8,7 +8,7 @@ solidus), and
 where T(H) is piecewise linear (frozen, mushy, unfrozen), latent heat is
 released uniformly between solidus and liquidus, phi is the unfrozen fraction
 (perfusion and metabolism stop in frozen tissue) and k moves linearly with phi
-between frozen and unfrozen conductivity. Faces take the harmonic mean of the
+between frozen and unfrozen conductivity. Faces take the arithmetic mean of the
 two voxels' conductivities; space is second order (seven-point stencil).
 
 Two time schemes share one right-hand side:
@@ -133,8 +133,10 @@ def enthalpy_from_temperature(temp_c, m: Medium, xp=np):
 def _temperature_and_fraction(h, m: Medium, xp):
     ts, tl = m.solidus_c, m.liquidus_c
     hl = _h_liquidus(m, xp)
-    phi = xp.clip(h / hl, 0.0, 1.0)
-    temp = xp.where(h < 0, ts + h / m.c_frozen, xp.where(h > hl, tl + (h - hl) / m.c_unfrozen, ts + (tl - ts) * phi))
+    inv_hl = 1.0 / hl  # reciprocals of (mostly scalar) properties: multiplies in the voxel loop
+    phi = xp.clip(h * inv_hl, 0.0, 1.0)
+    temp = xp.where(h < 0, ts + h * (1.0 / m.c_frozen),
+                    xp.where(h > hl, tl + (h - hl) * (1.0 / m.c_unfrozen), ts + (tl - ts) * phi))
     return temp, phi
 
 
@@ -203,21 +205,17 @@ def make_rhs(m: Medium, spacing_m: float, boundary: str, hold_mask, hold_h):
 
     def rhs(h, hold_active):
         temp, phi = _temperature_and_fraction(h, m, jnp)
-        k = m.k_frozen + (m.k_unfrozen - m.k_frozen) * phi
-        k = jnp.broadcast_to(k, h.shape)
+        k = jnp.broadcast_to(m.k_frozen + (m.k_unfrozen - m.k_frozen) * phi, h.shape)
         tp, kp = pad_t(temp), pad_k(k)
         nx, ny, nz = h.shape
-        centre = (slice(1, nx + 1), slice(1, ny + 1), slice(1, nz + 1))
         div = jnp.zeros_like(h)
         for axis in range(3):
-            for shift in (-1, 1):
-                sl = list(centre)
-                n = h.shape[axis]
-                sl[axis] = slice(1 + shift, n + 1 + shift)
-                kn = kp[tuple(sl)]
-                kf = 2.0 * k * kn / (k + kn)
-                div = div + kf * (tp[tuple(sl)] - temp)
-        rate = div * inv_dx2 + phi * (m.perfusion * (m.arterial_c - temp) + m.metabolic)
+            for shift in (0, 2):
+                sl = [slice(1, nx + 1), slice(1, ny + 1), slice(1, nz + 1)]
+                sl[axis] = slice(shift, h.shape[axis] + shift)
+                # face conductivity: arithmetic mean of the two voxels (no division in the inner loop)
+                div = div + (k + kp[tuple(sl)]) * (tp[tuple(sl)] - temp)
+        rate = (0.5 * inv_dx2) * div + phi * (m.perfusion * (m.arterial_c - temp) + m.metabolic)
         held = jnp.logical_and(hold_mask, hold_active)
         return jnp.where(held, 0.0, rate), temp
 

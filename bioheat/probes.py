@@ -1,0 +1,105 @@
+"""Cryoprobes on the grid and the freeze/thaw protocol.
+
+Each needle's active freezing segment (``active_length_mm`` back from the tip,
+the needle's diameter) is held at the probe temperature during freeze phases;
+the insulated shaft behind it exchanges no heat by design, so it is not
+modelled (the tissue it displaces is treated as tissue). During a passive thaw
+the probe voxels are ordinary tissue.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Sequence
+
+import numpy as np
+
+from bioheat.errors import BioheatInputError
+from bioheat.grid import Grid
+from bioheat.properties import PROBE_TEMPERATURE_C
+from bioheat.voxelize import capsule_mask
+
+
+@dataclasses.dataclass(frozen=True)
+class Phase:
+    name: str  # "freeze" or "thaw"
+    duration_s: float
+
+    @property
+    def probes_on(self) -> bool:
+        return self.name == "freeze"
+
+
+@dataclasses.dataclass(frozen=True)
+class Protocol:
+    """Freeze/thaw cycles; the default is the double freeze of 10 min, 5 min passive thaw, 10 min."""
+
+    phases: tuple[Phase, ...] = (Phase("freeze", 600.0), Phase("thaw", 300.0), Phase("freeze", 600.0))
+    probe_c: float = PROBE_TEMPERATURE_C
+
+    def __post_init__(self) -> None:
+        if not self.phases:
+            raise BioheatInputError("protocol: no phases")
+        for p in self.phases:
+            if p.name not in ("freeze", "thaw"):
+                raise BioheatInputError(f"protocol: phase must be freeze or thaw, got {p.name!r}")
+            if not (math.isfinite(p.duration_s) and p.duration_s > 0):
+                raise BioheatInputError(f"protocol: phase durations must be positive, got {p.duration_s}")
+        if not any(p.probes_on for p in self.phases):
+            raise BioheatInputError("protocol: no freeze phase")
+        if not (math.isfinite(self.probe_c) and -273.15 < self.probe_c < -1.0):
+            raise BioheatInputError(f"protocol: probe temperature must be below freezing, got {self.probe_c} C")
+
+    @property
+    def total_s(self) -> float:
+        return float(sum(p.duration_s for p in self.phases))
+
+    def as_phases(self) -> list[tuple[float, bool]]:
+        return [(p.duration_s, p.probes_on) for p in self.phases]
+
+    def to_dict(self) -> dict:
+        return {"phases": [{"name": p.name, "duration_s": p.duration_s} for p in self.phases], "probe_c": self.probe_c}
+
+    @classmethod
+    def parse(cls, text: str, probe_c: float = PROBE_TEMPERATURE_C) -> "Protocol":
+        """From ``"freeze:10m,thaw:5m,freeze:10m"`` (units s or m; bare numbers are seconds)."""
+        phases = []
+        for part in text.split(","):
+            try:
+                name, dur = part.strip().split(":")
+                dur = dur.strip()
+                seconds = float(dur[:-1]) * 60 if dur.endswith("m") else float(dur.rstrip("s"))
+            except ValueError:
+                raise BioheatInputError(f"protocol {text!r}: expected name:duration[s|m] items, e.g. freeze:10m,thaw:5m")
+            phases.append(Phase(name.strip(), seconds))
+        return cls(tuple(phases), probe_c)
+
+
+@dataclasses.dataclass(frozen=True)
+class ProbeGeometry:
+    """One probe's freezing segment: from ``tip_ras_m`` back along ``-direction_ras``."""
+
+    tip_ras_m: tuple[float, float, float]
+    direction_ras: tuple[float, float, float]  # unit, entry -> tip
+    active_length_m: float
+    diameter_m: float
+
+    @property
+    def back_ras_m(self) -> np.ndarray:
+        return np.asarray(self.tip_ras_m) - self.active_length_m * np.asarray(self.direction_ras)
+
+
+def probe_mask(grid: Grid, probes: Sequence[ProbeGeometry]) -> np.ndarray:
+    """(nx, ny, nz) bool: voxels of every probe's freezing segment.
+
+    The radius is at least half a voxel diagonal, so a thin needle on a coarse grid
+    still holds a connected line of voxels.
+    """
+    mask = np.zeros(grid.shape, bool)
+    for p in probes:
+        radius = max(p.diameter_m / 2, grid.spacing_m * math.sqrt(3) / 2)
+        mask |= capsule_mask(grid, p.back_ras_m, p.tip_ras_m, radius)
+    if not mask.any():
+        raise BioheatInputError("probes: no freezing segment lies inside the simulation grid")
+    return mask
