@@ -34,6 +34,8 @@ from execute.trajectory import Limits, Trajectory, from_waypoints, hold
 log = logging.getLogger(__name__)
 
 LOG_EVERY = 10  # log and record at 100 Hz (control stays at 1 kHz)
+TISSUE_ZONE_M = 0.01
+WRIST_SPEED_RAD_PER_S = 0.5  # the wrist turns the needle at most this fast  # the tissue model acts only when the tip is this close to the planned line
 G = 9.81
 
 TANK_SCHEMA = {
@@ -205,6 +207,7 @@ class AdmittanceLoop:
         self.tank_min = self.tank.energy_j
         self.supplied_j = 0.0
         self._prev_depth = None
+        self._last_yaw = 0.0
         self._tip = self.physics.data.site("tip")
         self._noise = self.rng.normal(0.0, self.sensor_noise_n, (4096, 3)).tolist()
         self.f_tissue = [0.0, 0.0, 0.0]
@@ -217,6 +220,10 @@ class AdmittanceLoop:
     # --- helpers --------------------------------------------------------------------------
     def _set_joints(self, tip, u, init=False):
         yaw, pitch = wrist_angles(u)
+        # unwrap the yaw next to the last command (atan2 jumps at +-pi; the joint does not)
+        last = self._last_yaw
+        yaw = last + (yaw - last + math.pi) % (2 * math.pi) - math.pi
+        self._last_yaw = yaw
         L = NEEDLE_LENGTH_M
         ctrl = self.physics.data.ctrl
         c = (tip[0] - L * u[0], tip[1] - L * u[1], tip[2] - L * u[2])
@@ -258,7 +265,7 @@ class AdmittanceLoop:
 
     def _start_move(self, waypoints, dirs, lim):
         quats = np.array([quat_from_dir(u) for u in dirs])
-        self.traj = from_waypoints(waypoints, self.dt, lim, quats, min_rot_s=1.0)
+        self.traj = from_waypoints(waypoints, self.dt, lim, quats, rot_speed_rad_per_s=WRIST_SPEED_RAD_PER_S)
         self.traj_dirs = dirs_from_quats(self.traj.quat_wxyz)
         self.ti = 0
         self.moving = True
@@ -336,7 +343,8 @@ class AdmittanceLoop:
         site = self._current()
         tip = self.physics.site_pos("tip")
         err = float(np.linalg.norm(tip - site.task.tip_robot_m))
-        self.tips.append({"needle": site.task.index, "tip_error_mm": round(err * 1e3, 4), "tip_robot_m": tip.round(6).tolist()})
+        self.tips.append({"needle": site.task.index, "tip_error_mm": round(err * 1e3, 4), "tip_robot_m": tip.round(6).tolist(),
+                          "in_tumor": self._track_in_tumor(tip)})
 
     # --- the period -----------------------------------------------------------------------
     def step(self) -> None:
@@ -394,6 +402,8 @@ class AdmittanceLoop:
             dx, dy, dz = tip[0] - en[0], tip[1] - en[1], tip[2] - en[2]
             depth = dx * ux + dy * uy + dz * uz
             lat = np.array([dx - depth * ux, dy - depth * uy, dz - depth * uz])
+            if float(lat @ lat) > TISSUE_ZONE_M**2 and self.tstate.n_punctured == 0:
+                depth = -1.0  # not on the needle's line: no tissue in front of the tip
             speed = (depth - self._prev_depth) / dt if self._prev_depth is not None else 0.0
             self._prev_depth = depth
             n_before = self.tstate.n_punctured
@@ -437,8 +447,8 @@ class AdmittanceLoop:
         # end of move
         if self.moving and self.ti >= traj.n:
             self.moving = False
-            if st == "penetrate" and not self._tip_in_tumor(tip):
-                self.send("tumor_miss", "planned depth reached and the tip is not inside the tumour")
+            if st == "penetrate" and not self._track_in_tumor(tip):
+                self.send("tumor_miss", "planned depth reached and the needle track does not cross the tumour")
             else:
                 self.send("move_finished")
         if self.tank.energy_j < self.tank_min:
@@ -451,13 +461,13 @@ class AdmittanceLoop:
         jp, _ = self.physics.site_jacobian("tip")
         return float(u @ (jp @ self.physics.data.qvel))
 
-    def _tip_in_tumor(self, tip) -> bool:
+    def _track_in_tumor(self, tip) -> bool:
+        """The needle track from the entry to the tip crosses the tumour (the US check)."""
         site = self._current()
         if site.tumor_depth_range_m is None:
             return False
-        depth = float((tip - site.entry_true_m) @ site.task.direction_robot)
-        lo, hi = site.tumor_depth_range_m
-        return lo <= depth <= hi
+        depth = float((np.asarray(tip) - site.entry_true_m) @ site.task.direction_robot)
+        return depth >= site.tumor_depth_range_m[0]
 
     def _record(self, t, x_d, x_ref, tip, kv, info, st):
         r = self.rec

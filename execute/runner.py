@@ -173,3 +173,93 @@ def _impedance_result(run, seed, wall) -> Execution:
         needles=[],
         punctures=run.punctures,
     )
+
+
+def execute_plan(plan_path, case_path, out: Path, scenario: str = "nominal", seed: int = 0) -> Execution:
+    """Run every needle of a cryo plan on the simulated I-SUR robot; write outputs into ``out``."""
+    from cryoplan.anatomy import load_anatomy
+    from cryoplan.case import load_case
+    from cryoplan.plan import load_plan
+
+    from execute import figures
+    from execute.constants import CONTROL_DT_S
+    from execute.loop import AdmittanceLoop
+    from execute.reproduce import ADMITTANCE_STIFFNESS
+    from execute.scenarios import make_scenario
+    from execute.scene import isur_scene
+    from execute.sim import Physics
+    from execute.tank import TankParams
+    from execute.trajectory import Limits
+    from execute.world import build_world
+
+    out = Path(out)
+    case = load_case(case_path)
+    plan = load_plan(plan_path)
+    if plan.case_id != case.case_id:
+        raise ExecuteError(f"{plan_path}: plan is for case {plan.case_id!r}, not {case.case_id!r} ({case_path})")
+    if not plan.needles:
+        raise ExecuteError(f"{plan_path}: plan has no needles")
+    anatomy = load_anatomy(case)
+    r_from_p = np.asarray(case.registration.robot_from_patient, float)
+    u0 = (np.asarray(plan.needles[0].direction_ras) @ r_from_p[:3, :3].T)
+    sc = make_scenario(scenario, u0)
+    world = build_world(case, anatomy, plan, registration_error=sc.registration_error, seed=seed)
+    vis = {n: (m, role) for n, (m, role, _c, _cl) in world.meshes_robot.items()}
+    physics = Physics.from_xml(isur_scene(CONTROL_DT_S, vis, world.probe_center_m, world.probe_arm_m), CONTROL_DT_S)
+
+    def plan_path_fn(p0, u_start, p1, u_goal):
+        return world.planner.plan(p0, u_start, p1, u_goal, time_limit_s=5.0)
+
+    mlog = _open_log(out)
+    _write_scene(mlog, world)
+    t0 = time.perf_counter()
+    try:
+        loop = AdmittanceLoop(
+            physics=physics,
+            needles=world.sites,
+            stiffness=ADMITTANCE_STIFFNESS,
+            tank_params=TankParams(upper_j=10.0, epsilon_j=0.1, initial_j=1.0),
+            scenario=sc,
+            seed=seed,
+            mlog=mlog,
+            contact_offset_m=-0.003,
+            limits=Limits(0.05, 0.1),
+            home_m=world.home_m,
+            needle_change_m=world.needle_change_m,
+            plan_path=plan_path_fn,
+            distance_fn=world.distance_fn,
+        )
+        loop.run(max_s=120.0 + 60.0 * len(world.sites))
+    finally:
+        mlog.close()
+    wall = time.perf_counter() - t0
+    res = _admittance_result(loop, "plan", scenario, seed, wall, case_id=case.case_id)
+    figures.admittance_figures(loop.rec, loop.events, _regions(loop), out)
+    (out / "execution.json").write_text(dump(res))
+    return res
+
+
+def transform_back(r_from_p, p_robot):
+    p = np.asarray(p_robot, float)
+    inv = np.linalg.inv(r_from_p)
+    return (inv[:3, :3] @ p + inv[:3, 3])[None]
+
+
+def _write_scene(mlog, world) -> None:
+    """The anatomy as a foxglove.SceneUpdate at t = 0 (robot frame) and the patient frame."""
+    from execute.mcaplog import stamp
+
+    colors = {"target": (0.9, 0.2, 0.2, 0.7), "organ": (0.6, 0.3, 0.3, 0.4), "forbidden": (0.9, 0.9, 0.8, 0.6), "skin": (0.9, 0.75, 0.6, 0.2)}
+    entities = []
+    for name, (m, role, _c, _cl) in world.meshes_robot.items():
+        r, g, b, a = colors.get(role, (0.5, 0.5, 0.5, 0.5))
+        entities.append({
+            "timestamp": stamp(0), "frame_id": "robot_base", "id": name, "lifetime": stamp(0), "frame_locked": False,
+            "metadata": [{"key": "role", "value": role}],
+            "triangles": [{
+                "pose": {"position": {"x": 0, "y": 0, "z": 0}, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}},
+                "points": [{"x": float(x), "y": float(y), "z": float(z)} for x, y, z in m.vertices[m.faces.ravel()]],
+                "color": {"r": r, "g": g, "b": b, "a": a}, "colors": [], "indices": [],
+            }],
+        })
+    mlog.write("/scene", 0, {"deletions": [], "entities": entities})

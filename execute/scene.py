@@ -39,11 +39,13 @@ def _mesh_assets(meshes: dict[str, "object"]) -> tuple[str, str]:
     return "\n".join(assets), "\n".join(geoms)
 
 
-def isur_scene(dt_s: float, anatomy_meshes: dict | None = None, probe_pos_m=(0.0, 0.0, 0.0), home_m=(0.0, 0.0, 0.4)) -> str:
-    """MJCF of the admittance setup. ``anatomy_meshes``: name -> (trimesh in robot frame, role)."""
+def isur_scene(dt_s: float, anatomy_meshes: dict | None = None, probe_center_m=(0.06, 0.0, 0.08),
+               probe_arm_m=((0.06, 0.0, 0.1), (0.06, 0.0, 0.4))) -> str:
+    """MJCF of the admittance setup. ``anatomy_meshes``: name -> (trimesh in robot frame, role);
+    the ultrasound robot is a fixed arm (capsule between ``probe_arm_m``) holding a probe."""
     assets, geoms = _mesh_assets(anatomy_meshes or {})
     kp, kpr = SERVO_KP_N_PER_M, SERVO_KP_NM_PER_RAD
-    px, py, pz = probe_pos_m
+    (ax, ay, az), (bx, by, bz) = probe_arm_m
     return f"""
 <mujoco model="isur_puncturing">
   <option timestep="{dt_s}" integrator="implicitfast" gravity="0 0 -9.81"/>
@@ -76,11 +78,9 @@ def isur_scene(dt_s: float, anatomy_meshes: dict | None = None, probe_pos_m=(0.0
         </body>
       </body>
     </body>
-    <body name="us_robot" pos="{px} {py} {pz + 0.35}">
-      <geom type="capsule" fromto="0 0 0 0 0 -0.25" size="0.03" rgba="0.6 0.6 0.65 1"/>
-      <body name="us_probe" pos="0 0 -0.30">
-        <geom name="us_probe" type="box" size="0.025 0.01 0.05" rgba="0.2 0.7 0.3 1"/>
-      </body>
+    <body name="us_robot">
+      <geom name="us_arm" type="capsule" fromto="{ax} {ay} {az} {bx} {by} {bz}" size="0.03" rgba="0.6 0.6 0.65 1"/>
+      <geom name="us_probe" type="box" pos="{_fmt(probe_center_m)}" size="0.012 0.012 0.012" rgba="0.2 0.7 0.3 1"/>
     </body>
   </worldbody>
   <actuator>

@@ -78,15 +78,17 @@ def _slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
     return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
-def from_waypoints(points_m, dt_s: float, lim: Limits, quats_wxyz=None, min_rot_s: float = 0.0) -> Trajectory:
-    """Rest-to-rest segments through ``points_m``; orientation slerped along each segment."""
+def from_waypoints(points_m, dt_s: float, lim: Limits, quats_wxyz=None, rot_speed_rad_per_s: float = 0.5) -> Trajectory:
+    """Rest-to-rest segments through ``points_m``; orientation slerped along each segment, which
+    lasts at least the rotation angle over ``rot_speed_rad_per_s``."""
     pts = np.asarray(points_m, dtype=float).reshape(-1, 3)
     qs = np.tile([1.0, 0, 0, 0], (len(pts), 1)) if quats_wxyz is None else np.asarray(quats_wxyz, dtype=float)
     P, V, A, Q = [pts[:1]], [np.zeros((1, 3))], [np.zeros((1, 3))], [qs[:1]]
     for i in range(len(pts) - 1):
         d = pts[i + 1] - pts[i]
         L = float(np.linalg.norm(d))
-        T = max(trapezoid_duration(L, lim), min_rot_s if not np.allclose(qs[i], qs[i + 1]) else 0.0)
+        angle = 2.0 * math.acos(min(abs(float(qs[i] @ qs[i + 1])), 1.0))
+        T = max(trapezoid_duration(L, lim), angle / rot_speed_rad_per_s)
         k = max(int(math.ceil(T / dt_s)), 1)
         t = np.arange(1, k + 1) * dt_s
         if L > 0:

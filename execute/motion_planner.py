@@ -1,0 +1,198 @@
+"""Motion planner (thesis sec. 3.5): OMPL RRT-Connect in SE(3) with python-fcl state validity.
+
+A state is the needle-tip pose (position, orientation whose local -z is the
+needle axis). Valid when: inside the workspace bounds, reachable (the wrist
+centre inside the macro unit's travel), and the tool (needle shaft and holder)
+at least the minimum distance of each enabled obstacle's type from it (anatomy,
+skin, the ultrasound robot, other obstacles). Enable flags and per-type minimum
+distances can be changed at run time (the supervisor does so per state).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+TOOL_RADIUS_M = 0.00075  # needle shaft
+HOLDER_RADIUS_M = 0.015
+HOLDER_LENGTH_M = 0.04
+
+
+@dataclass
+class Obstacle:
+    name: str
+    kind: str  # "skin", "organ", "forbidden", "robot", "probe", "obstacle"
+    geometry: object  # fcl geometry
+    transform: object  # fcl.Transform
+    enabled: bool = True
+
+    def __post_init__(self):
+        import fcl
+
+        self.obj = fcl.CollisionObject(self.geometry, self.transform)
+
+
+def mesh_obstacle(name: str, kind: str, vertices_m: np.ndarray, faces: np.ndarray) -> Obstacle:
+    import fcl
+
+    bvh = fcl.BVHModel()
+    bvh.beginModel(len(vertices_m), len(faces))
+    bvh.addSubModel(np.asarray(vertices_m, float), np.asarray(faces, np.int32))
+    bvh.endModel()
+    return Obstacle(name, kind, bvh, fcl.Transform())
+
+
+def box_obstacle(name: str, kind: str, center_m, half_extents_m) -> Obstacle:
+    import fcl
+
+    h = np.asarray(half_extents_m, float)
+    return Obstacle(name, kind, fcl.Box(*(2 * h)), fcl.Transform(np.asarray(center_m, float)))
+
+
+def capsule_obstacle(name: str, kind: str, a_m, b_m, radius_m) -> Obstacle:
+    import fcl
+
+    a, b = np.asarray(a_m, float), np.asarray(b_m, float)
+    L = float(np.linalg.norm(b - a))
+    return Obstacle(name, kind, fcl.Capsule(radius_m, L), fcl.Transform(rot_z_to(b - a), (a + b) / 2))
+
+
+def rot_z_to(u) -> np.ndarray:
+    """A rotation matrix whose z axis is ``u``."""
+    z = np.asarray(u, float) / np.linalg.norm(u)
+    x = np.cross([0.0, 1.0, 0.0], z) if abs(z[1]) < 0.9 else np.cross([1.0, 0.0, 0.0], z)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+@dataclass
+class MotionPlanner:
+    obstacles: list[Obstacle]
+    bounds_m: tuple[tuple[float, float, float], tuple[float, float, float]]
+    min_distance_m: dict[str, float] = field(default_factory=lambda: {"skin": 0.005, "organ": 0.01, "forbidden": 0.01, "robot": 0.02, "probe": 0.02, "obstacle": 0.01})
+    needle_length_m: float = 0.17
+    reach: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None  # wrist-centre travel
+    seed: int = 0
+    n_checks: int = 0
+
+    def enable(self, name: str, flag: bool) -> None:
+        for o in self.obstacles:
+            if o.name == name:
+                o.enabled = bool(flag)
+                return
+        raise KeyError(name)
+
+    def set_min_distance(self, kind: str, distance_m: float) -> None:
+        self.min_distance_m[kind] = float(distance_m)
+
+    def _tool(self, tip, u):
+        import fcl
+
+        u = np.asarray(u, float) / np.linalg.norm(u)
+        L = self.needle_length_m
+        R = rot_z_to(u)
+        needle = fcl.CollisionObject(fcl.Capsule(TOOL_RADIUS_M, L), fcl.Transform(R, tip - 0.5 * L * u))
+        holder = fcl.CollisionObject(fcl.Cylinder(HOLDER_RADIUS_M, HOLDER_LENGTH_M), fcl.Transform(R, tip - (L + 0.5 * HOLDER_LENGTH_M) * u))
+        return needle, holder
+
+    def clearance(self, tip, u) -> tuple[str | None, float]:
+        """Smallest (distance - required minimum) over enabled obstacles, and its obstacle."""
+        import fcl
+
+        tool = self._tool(np.asarray(tip, float), u)
+        worst, name = math.inf, None
+        req = fcl.DistanceRequest()
+        for o in self.obstacles:
+            if not o.enabled:
+                continue
+            for part in tool:
+                d = fcl.distance(part, o.obj, req, fcl.DistanceResult())
+                margin = d - self.min_distance_m.get(o.kind, 0.0)
+                if margin < worst:
+                    worst, name = margin, o.name
+        return name, worst
+
+    def valid(self, tip, u) -> bool:
+        self.n_checks += 1
+        tip = np.asarray(tip, float)
+        lo, hi = self.bounds_m
+        if np.any(tip < lo) or np.any(tip > hi):
+            return False
+        if self.reach is not None:
+            w = tip - self.needle_length_m * np.asarray(u, float)
+            if np.any(w < self.reach[0]) or np.any(w > self.reach[1]):
+                return False
+        return self.clearance(tip, u)[1] >= 0.0
+
+    def plan(self, start_m, start_dir, goal_m, goal_dir, time_limit_s: float = 2.0, n_waypoints: int = 30):
+        """RRT-Connect from start to goal pose; (points (n, 3), needle directions (n, 3)) or None."""
+        from ompl import base as ob
+        from ompl import geometric as og
+        from ompl import util as ou
+
+        ou.setLogLevel(ou.LOG_WARN)
+        space = ob.SE3StateSpace()
+        b = ob.RealVectorBounds(3)
+        for j in range(3):
+            b.setLow(j, float(self.bounds_m[0][j]))
+            b.setHigh(j, float(self.bounds_m[1][j]))
+        space.setBounds(b)
+
+        def pose(state):
+            r = state.rotation()
+            q = np.array([r.w, r.x, r.y, r.z])
+            return np.array([state.getX(), state.getY(), state.getZ()]), _dir_from_quat(q)
+
+        def checker(state) -> bool:
+            p, u = pose(state)
+            return self.valid(p, u)
+
+        ss = og.SimpleSetup(space)
+        ss.setStateValidityChecker(checker)
+        si = ss.getSpaceInformation()
+        si.setStateValidityCheckingResolution(0.01)
+
+        def fill(state, p, u):
+            state.setXYZ(*map(float, p))
+            w, x, y, z = _quat_from_dir(u)
+            r = state.rotation()
+            r.w, r.x, r.y, r.z = float(w), float(x), float(y), float(z)
+
+        s0, s1 = space.allocState(), space.allocState()
+        fill(s0, start_m, start_dir)
+        fill(s1, goal_m, goal_dir)
+        for nme, p, u in (("start", start_m, start_dir), ("goal", goal_m, goal_dir)):
+            if not self.valid(p, u):
+                log.warning("motion planner: %s pose is not valid (%s)", nme, self.clearance(p, u))
+                return None
+        ss.setStartAndGoalStates(s0, s1)
+        ss.setPlanner(og.RRTConnect(si))
+        if not ss.solve(time_limit_s) or not ss.haveExactSolutionPath():
+            return None
+        ss.simplifySolution()
+        path = ss.getSolutionPath()  # the simplified path: few states, each edge checked by OMPL
+        pts, dirs = [], []
+        for i in range(path.getStateCount()):
+            p, u = pose(path.getState(i))
+            pts.append(p)
+            dirs.append(u)
+        pts[0], dirs[0] = np.asarray(start_m, float), np.asarray(start_dir, float)
+        pts[-1], dirs[-1] = np.asarray(goal_m, float), np.asarray(goal_dir, float)
+        return np.asarray(pts), np.asarray(dirs)
+
+
+def _quat_from_dir(u):
+    from execute.loop import quat_from_dir
+
+    return quat_from_dir(np.asarray(u, float) / np.linalg.norm(u))
+
+
+def _dir_from_quat(q):
+    from execute.loop import dirs_from_quats
+
+    return dirs_from_quats(np.asarray(q, float)[None])[0]
