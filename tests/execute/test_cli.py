@@ -1,0 +1,118 @@
+"""``isur execute`` as a user calls it: a plan on the kidney-box phantom, bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from cli.main import isur
+
+ROOT = Path(__file__).resolve().parents[2]
+PHANTOM = ROOT / "datasets" / "phantoms" / "kidney_box_t1"
+needs_phantom = pytest.mark.skipif(not (PHANTOM / "case.yaml").exists(), reason="kidney_box_t1 phantom not generated")
+
+# The thesis planner's needle for kidney_box_t1 (isur plan cryo, seed 0), written by hand here
+# so the test does not depend on the planner: entry on the posterior skin, tip past the tumour.
+ENTRY_MM = (73.335976, -100.0, -28.765587)
+TIP_MM = (90.180268, -19.422636, -23.601100)
+
+
+def _plan(tmp_path: Path, entries_tips, case_id="kidney_box_t1") -> Path:
+    from cryoplan.case import load_case
+    from cryoplan.plan import CryoPlan, needle_from_entry_tip, save_plan
+
+    case = load_case(PHANTOM)
+    needles = [needle_from_entry_tip(i, np.asarray(e) * 1e-3, np.asarray(t) * 1e-3, case.cryoprobe.iceball) for i, (e, t) in enumerate(entries_tips)]
+    path = tmp_path / "plan.json"
+    save_plan(CryoPlan(case_id=case_id, planner="manual", needles=needles), path)
+    return path
+
+
+def _guarded(args, capsys):
+    from cli.common import run_guarded
+
+    code = run_guarded(isur, args)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@needs_phantom
+def test_plan_runs_to_done_with_the_needle_in_the_tumour(tmp_path, capsys):
+    plan = _plan(tmp_path, [(ENTRY_MM, TIP_MM)])
+    out = tmp_path / "run"
+    code, stdout, err = _guarded(["execute", str(plan), "--case", str(PHANTOM), "--out", str(out), "--json"], capsys)
+    assert code == 0, err
+    res = json.loads(stdout)
+    assert res["final_state"] == "done" and res["safe"]
+    assert res["needles"][0]["reached"] and res["needles"][0]["in_tumor"]
+    assert res["needles"][0]["tip_error_mm"] < 2.0
+    assert abs(res["energy_residual_j"]) < 1e-9
+    ex = json.loads((out / "execution.json").read_text())
+    assert ex["case_id"] == "kidney_box_t1" and ex["tank"]["never_below_epsilon"]
+    assert [p["layer"] for p in ex["punctures"]][:2] == ["skin", "fat"]
+    assert ex["min_obstacle_distance_mm"] > 0
+    # the approach was planned: the tool kept its distance from the ultrasound robot and the body
+    for f in ("run.mcap", "tank.png", "positions.png", "tracking_error.png", "stiffness.png"):
+        assert (out / f).exists()
+    from execute.mcaplog import read_messages
+
+    scene = [m for topic, _, _, m in read_messages(out / "run.mcap") if topic == "/scene"]
+    assert {e["id"] for e in scene[0]["entities"]} >= {"tumor", "skin", "kidney"}
+
+
+@needs_phantom
+def test_registration_error_puts_the_tumour_off_the_line():
+    from cryoplan.anatomy import load_anatomy
+    from cryoplan.case import load_case
+    from cryoplan.plan import CryoPlan, needle_from_entry_tip
+
+    from execute.scenarios import make_scenario
+    from execute.world import build_world
+
+    case = load_case(PHANTOM)
+    plan = CryoPlan(case_id=case.case_id, planner="manual",
+                    needles=[needle_from_entry_tip(0, np.asarray(ENTRY_MM) * 1e-3, np.asarray(TIP_MM) * 1e-3, case.cryoprobe.iceball)])
+    anatomy = load_anatomy(case)
+    good = build_world(case, anatomy, plan)
+    assert good.sites[0].tumor_depth_range_m is not None
+    u = np.asarray(plan.needles[0].direction_ras)
+    bad = build_world(case, anatomy, plan, registration_error=make_scenario("tumor-miss", u).registration_error)
+    assert bad.sites[0].tumor_depth_range_m is None
+
+
+def test_no_plan_no_reproduce_is_one_line_exit_2(tmp_path, capsys):
+    code, out, err = _guarded(["execute", "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and err.count("\n") == 1 and err.startswith("isur: error:") and "PLAN" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_missing_plan_file_is_one_line_exit_2(tmp_path, capsys):
+    code, out, err = _guarded(["execute", str(tmp_path / "nope.json"), "--case", str(PHANTOM), "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and err.count("\n") == 1 and "nope.json" in err
+    assert not (tmp_path / "o").exists()
+
+
+@needs_phantom
+def test_plan_for_another_case_is_refused(tmp_path, capsys):
+    plan = _plan(tmp_path, [(ENTRY_MM, TIP_MM)], case_id="someone_else")
+    code, out, err = _guarded(["execute", str(plan), "--case", str(PHANTOM), "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and "someone_else" in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()
+
+
+def test_non_empty_out_is_refused(tmp_path, capsys):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "x").write_text("keep")
+    code, _, err = _guarded(["execute", "--reproduce", "thesis-admittance", "--out", str(out)], capsys)
+    assert code == 2 and "not empty" in err
+    assert (out / "x").read_text() == "keep"
+
+
+def test_unknown_scenario_is_a_usage_error(tmp_path, capsys):
+    code, _, err = _guarded(["execute", "--reproduce", "thesis-admittance", "--scenario", "meteor", "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and "meteor" in err
