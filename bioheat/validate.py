@@ -186,3 +186,65 @@ def front_from_fraction(phi: np.ndarray, x_m: np.ndarray) -> float:
         return float(x_m[-1] + dx / 2)
     i = int(partly[0])
     return float(x_m[i] - dx / 2 + (1.0 - phi[i]) * dx)
+
+
+#: Pass thresholds of ``run_all`` (each from the test that asserts it).
+TOLERANCES = {
+    "periodic_fourier_min_order": 1.8,  # second order in space
+    "sphere_steady_max_relative_error": 0.02,
+    "neumann_front_max_cells": 1.0,  # within one grid cell
+}
+
+
+def write_validation(v: Validation, out: Path, stem: str) -> dict:
+    """Write ``stem.nii.gz`` and ``stem.json``; return the JSON."""
+    from bioheat.outputs import write_nifti
+    from bioheat.report import ValidationReport, generator_stamp
+
+    field_file = f"{stem}.nii.gz"
+    write_nifti(out / field_file, v.field_c, v.grid)
+    data = ValidationReport(generator=generator_stamp(), **v.to_json(field_file)).model_dump(mode="json")
+    (out / f"{stem}.json").write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    return data
+
+
+def run_all(out: Path, quick: bool = False, progress=None) -> dict:
+    """Every validation problem with both schemes, written into ``out``; returns a summary."""
+    out = Path(out)
+    rows, orders = [], {}
+    sizes = (8, 16, 32) if not quick else (8, 16)
+    for scheme in solver.SCHEMES:
+        errs = []
+        for n in sizes:
+            v = periodic_fourier(n=n, scheme=scheme)
+            errs.append(v.errors["max_abs_error_c"])
+            if progress:
+                progress(1, f"periodic_fourier n={n} {scheme}")
+        order = [math.log2(errs[i] / errs[i + 1]) for i in range(len(errs) - 1)]
+        orders[scheme] = order
+        v = dataclasses.replace(v, errors={**v.errors, "max_abs_error_c_by_n": dict(zip(map(str, sizes), errs)),
+                                           "observed_order": order})
+        stem = f"periodic_fourier_{scheme}"
+        write_validation(v, out, stem)
+        rows.append({"file": stem, "ok": min(order) >= TOLERANCES["periodic_fourier_min_order"],
+                     "headline": f"order {min(order):.2f}", "errors": v.errors})
+        v = sphere_steady(spacing_m=1e-3 if quick else 5e-4, scheme=scheme)
+        stem = f"sphere_steady_{scheme}"
+        write_validation(v, out, stem)
+        rel = v.errors["max_relative_error"]
+        rows.append({"file": stem, "ok": rel <= TOLERANCES["sphere_steady_max_relative_error"],
+                     "headline": f"max rel error {rel:.4f}", "errors": v.errors})
+        if progress:
+            progress(1, f"sphere_steady {scheme}")
+        v = neumann_front(spacing_m=1e-3 if quick else 5e-4, scheme=scheme)
+        stem = f"neumann_front_{scheme}"
+        write_validation(v, out, stem)
+        cells = v.errors["front_error_cells"]
+        rows.append({"file": stem, "ok": abs(cells) < TOLERANCES["neumann_front_max_cells"],
+                     "headline": f"front error {cells:+.2f} cells", "errors": v.errors})
+        if progress:
+            progress(1, f"neumann_front {scheme}")
+    summary = {"ok": all(r["ok"] for r in rows), "results": rows, "convergence_order": orders,
+               "tolerances": TOLERANCES}
+    (out / "validate.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    return summary

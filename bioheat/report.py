@@ -1,0 +1,142 @@
+"""The files ``isur bioheat`` writes: ``bioheat.json`` and the validation JSONs (strict pydantic models).
+
+Regenerate the published schemas with ``python -m bioheat.report``
+(``tests/bioheat/test_schemas.py`` fails when they are stale).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+REPORT_SCHEMA_VERSION = 1
+VALIDATION_SCHEMA_VERSION = 1
+SCHEMAS = Path(__file__).resolve().parents[1] / "docs" / "schemas"
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Generator(Strict):
+    name: str = "isur"
+    version: str
+    git: str | None = None
+
+
+class GridInfo(Strict):
+    shape: list[int] = Field(min_length=3, max_length=3)
+    spacing_m: float = Field(gt=0)
+    origin_ras_m: list[float] = Field(min_length=3, max_length=3, description="Centre of voxel (0, 0, 0).")
+    ras_mm_from_ijk: list[list[float]] = Field(description="NIfTI affine: voxel index -> RAS mm.")
+
+
+class PhaseInfo(Strict):
+    name: Literal["freeze", "thaw"]
+    duration_s: float = Field(gt=0)
+
+
+class ProtocolInfo(Strict):
+    phases: list[PhaseInfo]
+    probe_c: float
+
+
+class TissueInfo(Strict):
+    name: str
+    k_unfrozen_w_per_m_k: float
+    k_frozen_w_per_m_k: float
+    c_unfrozen_j_per_m3_k: float
+    c_frozen_j_per_m3_k: float
+    latent_heat_j_per_m3: float
+    perfusion_per_s: float
+    blood_c_j_per_m3_k: float
+    metabolic_w_per_m3: float
+    confirmed: bool
+    note: str
+
+
+class Metrics(Strict):
+    tumor_fraction_lethal: float = Field(ge=0, le=1, description="Tumour volume fraction whose lowest temperature "
+                                         "reached the lethal isotherm.")
+    tumor_volume_ml: float
+    margin_mm: float | None = Field(description="Smallest signed distance from the tumour surface to the lethal "
+                                    "isotherm: positive = covered with that margin, negative = uncovered by that much.")
+    lethal_volume_ml: float
+    frozen_volume_ml: float = Field(description="Volume whose lowest temperature reached 0 C.")
+    healthy_frozen_ml: dict[str, float] = Field(description="Per structure (and soft_tissue, total), below 0 C.")
+    healthy_lethal_ml: dict[str, float] = Field(description="Per structure (and soft_tissue, total), below the "
+                                                "lethal isotherm.")
+    healthy_lethal_beyond_shell_ml: float
+    healthy_shell_mm: float
+    ice_reaches_grid_edge: bool = Field(description="True if ice touched the grid boundary (enlarge the margin).")
+    min_temperature_in_tumor_c: float
+    max_temperature_in_tumor_c: float
+    runtime_s: float
+
+
+class BioheatReport(Strict):
+    schema_version: Literal[1] = REPORT_SCHEMA_VERSION
+    kind: Literal["bioheat_check"] = "bioheat_check"
+    generator: Generator
+    case_id: str | None
+    plan_file: str | None
+    lethal_isotherm_c: float
+    passed: bool = Field(description="Whole tumour below the lethal isotherm.")
+    metrics: Metrics
+    protocol: ProtocolInfo
+    grid: GridInfo
+    scheme: Literal["explicit", "rkl2"]
+    steps: int
+    rhs_evaluations: int
+    n_probes: int
+    probe_voxels: int
+    regions: list[str] = Field(description="Label i > 0 of the label map is regions[i - 1]; 0 is soft tissue.")
+    tissues: list[TissueInfo]
+    unconfirmed_properties: list[str] = Field(description="Tissues whose defaults lack a confirmed source.")
+    files: dict[str, str]
+
+
+class ValidationReport(Strict):
+    schema_version: Literal[1] = VALIDATION_SCHEMA_VERSION
+    kind: Literal["bioheat_validation"] = "bioheat_validation"
+    generator: Generator
+    problem: Literal["periodic_fourier", "sphere_steady", "neumann_front"]
+    scheme: Literal["explicit", "rkl2"]
+    parameters: dict[str, Any] = Field(description="SI, unit-suffixed keys: enough to recompute the exact solution.")
+    grid: GridInfo
+    field_file: str
+    field_quantity: Literal["temperature_c"]
+    errors: dict[str, Any]
+    steps: int
+    rhs_evaluations: int
+
+
+def generator_stamp() -> Generator:
+    from cryoplan.version import git_describe, isur_version
+
+    return Generator(version=isur_version(), git=git_describe())
+
+
+def schemas() -> dict[str, dict]:
+    return {"bioheat_report.schema.json": BioheatReport.model_json_schema(),
+            "bioheat_validation.schema.json": ValidationReport.model_json_schema()}
+
+
+def render(schema: dict) -> str:
+    return json.dumps(schema, indent=2, sort_keys=True) + "\n"
+
+
+def main() -> int:
+    SCHEMAS.mkdir(exist_ok=True)
+    for name, schema in schemas().items():
+        (SCHEMAS / name).write_text(render(schema))
+        print(f"wrote docs/schemas/{name}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,141 @@
+"""``isur bioheat``: check a cryo plan with a bioheat simulation; validate the solver.
+
+``isur bioheat CASE PLAN --out DIR`` is short for ``isur bioheat run CASE PLAN --out DIR``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from cli.common import EXIT_CHECK_FAILED, atomic_output_dir, echo_json, force_option, json_option, progress
+
+
+class DefaultCommandGroup(click.Group):
+    """A group that runs ``default_command`` when the first argument names no subcommand."""
+
+    def __init__(self, *args, default_command: str = "run", **kwargs):
+        super().__init__(*args, **kwargs)
+        self.default_command = default_command
+
+    def parse_args(self, ctx, args):
+        if args and args[0] not in self.commands and args[0] not in ctx.help_option_names:
+            args = [self.default_command, *args]
+        return super().parse_args(ctx, args)
+
+    def format_usage(self, ctx, formatter):
+        formatter.write_usage(ctx.command_path, "CASE PLAN --out DIR [OPTIONS]")
+        formatter.write_usage(ctx.command_path, "validate --out DIR [OPTIONS]", prefix="   or: ")
+
+
+@click.group(cls=DefaultCommandGroup, default_command="run", context_settings={"help_option_names": ["-h", "--help"]})
+def bioheat() -> None:
+    """Simulate the freeze of a cryo plan (Pennes bioheat with phase change, JAX).
+
+    `isur bioheat CASE PLAN --out DIR` runs the default subcommand `run`: see
+    `isur bioheat run --help`. `isur bioheat validate --out DIR` checks the
+    solver against exact solutions.
+    """
+
+
+@bioheat.command("run")
+@click.argument("case_path", metavar="CASE", type=click.Path(path_type=Path))
+@click.argument("plan_file", metavar="PLAN", type=click.Path(path_type=Path, dir_okay=False))
+@click.option("--out", "out", required=True, type=click.Path(path_type=Path, file_okay=False),
+              help="Output directory (created; must be empty unless --force).")
+@click.option("--spacing-mm", default=0.5, show_default=True, type=click.FloatRange(0.1, 2.0),
+              help="Voxel spacing.")
+@click.option("--margin-mm", default=20.0, show_default=True, type=click.FloatRange(5.0, 60.0),
+              help="The grid covers the tumour's bounding box plus this margin.")
+@click.option("--lethal-c", default=-20.0, show_default=True, type=click.FloatRange(-100.0, 0.0),
+              help="Lethal isotherm (C).")
+@click.option("--protocol", "protocol_text", default="freeze:10m,thaw:5m,freeze:10m", show_default=True,
+              help="Freeze/thaw phases, name:duration with s or m.")
+@click.option("--probe-c", default=-145.0, show_default=True, type=click.FloatRange(-200.0, -20.0),
+              help="Probe surface temperature during freezes (C).")
+@click.option("--scheme", type=click.Choice(["rkl2", "explicit"]), default="rkl2", show_default=True,
+              help="Time stepping: RKL2 super steps or forward Euler (slow reference).")
+@click.option("--no-figure", is_flag=True, help="Skip the figure.")
+@force_option
+@json_option
+def run(case_path: Path, plan_file: Path, out: Path, spacing_mm: float, margin_mm: float, lethal_c: float,
+        protocol_text: str, probe_c: float, scheme: str, no_figure: bool, force: bool, as_json: bool) -> None:
+    """Simulate PLAN's probes on CASE and measure the iceball against the tumour.
+
+    Writes bioheat.json (tumour fraction below the lethal isotherm, margin,
+    healthy volume frozen per structure, grid, steps, runtime),
+    temperature_min_c.nii.gz (lowest temperature per voxel, RAS mm affine),
+    isotherm_m40c.stl, isotherm_m20c.stl, isotherm_0c.stl (mm) and bioheat.png.
+    Exits 0 when the whole tumour reached the lethal isotherm, 4 when it did not
+    (the files are written either way), 2 on bad input.
+    """
+    from bioheat.check import check_plan
+    from bioheat.outputs import write_outputs
+    from bioheat.probes import Protocol
+    from cryoplan.anatomy import load_anatomy
+    from cryoplan.case import load_case
+    from cryoplan.plan import load_plan
+
+    protocol = Protocol.parse(protocol_text, probe_c)
+    case = load_case(case_path)
+    plan = load_plan(plan_file)
+    if plan.case_id != case.case_id:
+        from bioheat.errors import BioheatInputError
+
+        raise BioheatInputError(f"{plan_file}: plan is for case {plan.case_id!r}, not {case.case_id!r}")
+    with atomic_output_dir(out, force) as tmp:
+        anatomy = load_anatomy(case)
+        with progress("bioheat", total=None) as advance:
+            result = check_plan(case, anatomy, plan, spacing_m=spacing_mm * 1e-3, margin_m=margin_mm * 1e-3,
+                                protocol=protocol, lethal_isotherm_c=lethal_c, scheme=scheme, progress=advance)
+        report = write_outputs(result, tmp, case_id=case.case_id, plan_file=str(plan_file),
+                               n_probes=len(plan.needles), figure=not no_figure)
+    data = report.model_dump(mode="json")
+    data["out"] = str(out)
+    if as_json:
+        echo_json(data)
+    else:
+        m = report.metrics
+        click.echo(f"bioheat {plan_file} on {case.case_id}: {'PASSED' if report.passed else 'FAILED'} -> {out}")
+        click.echo(f"  tumour below {lethal_c:g} C     {100 * m.tumor_fraction_lethal:.2f} %")
+        click.echo(f"  margin                 {'n/a' if m.margin_mm is None else f'{m.margin_mm:.1f} mm'}")
+        for name, v in m.healthy_lethal_ml.items():
+            click.echo(f"  healthy lethal {name:<8} {v:.2f} mL (frozen {m.healthy_frozen_ml[name]:.2f} mL)")
+        click.echo(f"  grid {report.grid.shape} at {spacing_mm:g} mm, {report.steps} steps, "
+                   f"{report.rhs_evaluations} evaluations, {m.runtime_s:.1f} s")
+    if not report.passed:
+        raise click.exceptions.Exit(EXIT_CHECK_FAILED)
+
+
+@bioheat.command("validate")
+@click.option("--out", "out", required=True, type=click.Path(path_type=Path, file_okay=False),
+              help="Output directory (created; must be empty unless --force).")
+@click.option("--quick", is_flag=True, help="Coarser grids (seconds instead of a minute).")
+@force_option
+@json_option
+def validate(out: Path, quick: bool, force: bool, as_json: bool) -> None:
+    """Run the solver on problems with exact solutions and write what it measured.
+
+    Problems: periodic_fourier (constant-property Pennes in a periodic box vs
+    its Fourier solution, at three resolutions for the convergence order),
+    sphere_steady (steady state around a held sphere in perfused tissue) and
+    neumann_front (1-D freezing from a cold wall vs Neumann's front), each with
+    both time schemes. Per problem and scheme: <problem>_<scheme>.nii.gz (RAS mm
+    affine) and <problem>_<scheme>.json (parameters in SI, grid, field file,
+    errors). Exits 4 if an error exceeds its tolerance.
+    """
+    from bioheat.validate import run_all
+
+    with atomic_output_dir(out, force) as tmp:
+        with progress("bioheat validate", total=None) as advance:
+            summary = run_all(tmp, quick=quick, progress=advance)
+    if as_json:
+        echo_json({**summary, "out": str(out)})
+    else:
+        for row in summary["results"]:
+            click.echo(f"  {row['file']:<34} {row['headline']:<28} {'ok' if row['ok'] else 'FAILED'}")
+        for scheme, order in summary["convergence_order"].items():
+            click.echo(f"  periodic_fourier {scheme}: observed orders {', '.join(f'{o:.2f}' for o in order)}")
+    if not summary["ok"]:
+        raise click.exceptions.Exit(EXIT_CHECK_FAILED)
