@@ -54,8 +54,9 @@ def run(tasks, workers: int) -> dict:
         raise SystemExit(f"{workers} workers: only {summary.ran} of {len(tasks)} tasks ran")
     makespan = max(r.finished_at for r in records) - t_submit["t"]
     busy = sum(r.runtime_s for r in records)
+    cpu = sum(r.cpu_s or 0.0 for r in records)
     return {"workers": workers, "makespan_s": makespan, "tasks_per_min": 60 * len(tasks) / makespan,
-            "task_s_sum": busy, "statuses": summary.statuses}
+            "task_s_sum": busy, "cpu_s_sum": cpu, "statuses": summary.statuses}
 
 
 def main() -> None:
@@ -70,14 +71,16 @@ def main() -> None:
           f"load average before {os.getloadavg()[0]:.2f}")
     ratios = []
     for i in range(a.repeat):
-        one = run(tasks, 1)
-        print(f"  1 worker : makespan {one['makespan_s']:.1f} s, {one['tasks_per_min']:.2f} tasks/min "
-              f"(sum of task times {one['task_s_sum']:.1f} s) {one['statuses']}  load {os.getloadavg()[0]:.2f}")
-        two = run(tasks, 2)
-        print(f"  2 workers: makespan {two['makespan_s']:.1f} s, {two['tasks_per_min']:.2f} tasks/min "
-              f"(sum of task times {two['task_s_sum']:.1f} s) {two['statuses']}  load {os.getloadavg()[0]:.2f}")
-        ratios.append(two["tasks_per_min"] / one["tasks_per_min"])
-        print(f"throughput 2 workers / 1 worker: {ratios[-1]:.2f}x (goal >= 1.7x)")
+        res = {}
+        for n in (1, 2):
+            r = res[n] = run(tasks, n)
+            print(f"  {n} worker{'s' if n > 1 else ' '}: makespan {r['makespan_s']:.1f} s, {r['tasks_per_min']:.2f} tasks/min; "
+                  f"task wall time {r['task_s_sum']:.1f} s, CPU {r['cpu_s_sum']:.1f} s "
+                  f"(CPU share {r['cpu_s_sum'] / r['makespan_s']:.2f} cores); {r['statuses']}; "
+                  f"load average after {os.getloadavg()[0]:.2f}")
+        ratios.append(res[2]["tasks_per_min"] / res[1]["tasks_per_min"])
+        print(f"throughput 2 workers / 1 worker: {ratios[-1]:.2f}x (goal >= 1.7x); CPU per task "
+              f"2 workers / 1 worker: {res[2]['cpu_s_sum'] / res[1]['cpu_s_sum']:.2f}x (1.0: no overhead from scaling)")
     if len(ratios) > 1:
         print(f"over {len(ratios)} pairs: min {min(ratios):.2f}x, max {max(ratios):.2f}x")
 

@@ -42,7 +42,7 @@ def _iso(t: float | None) -> str | None:
 def _row(r: TaskRecord) -> dict[str, Any]:
     row: dict[str, Any] = {
         "case_id": r.case_id, "stage": r.stage, "planner": r.planner, "param_set": r.param_set, "status": r.status,
-        "error": r.error, "exit_code": r.exit_code, "note": r.note or None, "runtime_s": r.runtime_s,
+        "error": r.error, "exit_code": r.exit_code, "note": r.note or None, "runtime_s": r.runtime_s, "cpu_s": r.cpu_s,
         "figure": f"{ARTIFACTS}/{r.key}/{r.figure}" if r.figure else None,
         "params": json.dumps(r.params, sort_keys=True, default=str),
         "key": r.key, "upstream": r.upstream, "seed": r.seed, "input_hash": r.input_hash,

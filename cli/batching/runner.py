@@ -33,7 +33,7 @@ from typing import Any, Callable, Iterator, Mapping
 from distributed.diagnostics.plugin import WorkerPlugin
 
 from cli.batching.store import Store, TaskRecord, generator_stamp
-from cli.batching.tasks import OK_STATUSES, BatchError, Task, one_line, run_task
+from cli.batching.tasks import OK_STATUSES, RESULT_STATUSES, BatchError, Task, one_line, run_task
 
 log = logging.getLogger(__name__)
 
@@ -187,13 +187,15 @@ def _payload(task: Task, store: Store, timeout_s: float) -> dict:
     return {
         "key": task.key, "stage": task.stage, "case_id": task.case_id, "case_dir": task.case_dir,
         "planner": task.planner, "params": task.params, "seed": task.seed, "run": task.run,
-        "timeout_s": timeout_s, "upstream_artifacts": store.read_artifacts(task.upstream) if task.upstream else {},
+        "timeout_s": timeout_s, "code_version": task.code_version, "code_packages": list(task.code_packages),
+        "upstream_artifacts": store.read_artifacts(task.upstream) if task.upstream else {},
     }
 
 
 def _record(task: Task, result: Mapping[str, Any], generator) -> TaskRecord:
     r = dict(result)
     r.pop("restart_worker", None)
+    r.pop("code_mismatch", None)
     return TaskRecord(generator=generator, key=task.key, stage=task.stage, case_id=task.case_id,
                       case_dir=task.case_dir, planner=task.planner, params=task.params, param_set=task.param_set,
                       seed=task.seed, upstream=task.upstream, input_hash=task.input_hash,
@@ -276,6 +278,12 @@ def run_batch(tasks: list[Task], store: Store, *, workers: int | None = None, sc
                 except Exception:  # noqa: BLE001 - its worker went away in between: the scheduler recomputes it
                     return None
                 result, artifacts = out["record"], out["artifacts"]
+                if result.get("code_mismatch"):  # not a result of this code: not stored, the next run retries
+                    futures.pop(fut)
+                    fut.release()
+                    summary.lost += 1
+                    progress.message(f"{task.label}: not stored: {result['error']}")
+                    return None
                 if result.get("restart_worker") and result.get("worker"):
                     to_restart = (result["worker"], task)
             elif fut.status == "error":
@@ -296,8 +304,9 @@ def run_batch(tasks: list[Task], store: Store, *, workers: int | None = None, sc
             summary.ran += 1
             summary.statuses[record.status] = summary.statuses.get(record.status, 0) + 1
             progress.task_done(task, record.status)
-            if record.status not in OK_STATUSES:
-                progress.message(f"{task.label}: {record.status}: {record.error or record.note}")
+            if record.status not in OK_STATUSES:  # a planner's "no" is a result, an error is news
+                level = logging.INFO if record.status in RESULT_STATUSES else logging.WARNING
+                progress.message(f"{task.label}: {record.status}: {record.error or record.note}", level)
             return to_restart
 
         def restart(address: str, task: Task) -> None:

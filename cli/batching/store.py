@@ -90,6 +90,8 @@ class TaskRecord(Strict):
     traceback: str | None = None
     metrics: dict[str, Scalar] = Field(default_factory=dict)
     runtime_s: float = Field(description="Wall time of the stage on its worker (s).")
+    cpu_s: float | None = Field(None, description="CPU time of the worker process while the stage ran (s); one "
+                                "task runs per worker process at a time, so this is the task's CPU time.")
     started_at: float
     finished_at: float
     worker: str | None = None

@@ -46,6 +46,8 @@ STATUS_BY_EXIT_CODE = {2: "bad-input", 3: "infeasible", 4: "check-failed"}
 FINAL_STATUSES = ("ok", "infeasible", "check-failed", "bad-input", "failed", "timeout", "worker-died")
 """Statuses a stored task can have; every one but ``ok`` counts as failed in the progress counts,
 ``infeasible`` and ``check-failed`` are results rather than errors (the planner said no, the check said no)."""
+RESULT_STATUSES = ("infeasible", "check-failed")
+"""Statuses that are answers of the stage (no admissible plan, a check said no), not errors."""
 OK_STATUSES = ("ok",)
 """Statuses whose output a downstream stage can consume."""
 
@@ -175,6 +177,7 @@ class Task:
     input_hash: str = ""
     code_version: str = ""
     run: str = ""
+    code_packages: tuple[str, ...] = ()
 
     @property
     def label(self) -> str:
@@ -237,9 +240,14 @@ def _package_source_hash(package: str) -> str:
 
 
 def code_version(adapter: StageAdapter) -> str:
-    """isur version + short hashes of the stage's packages and of this module (the adapters)."""
+    """isur version + short hashes of the stage's packages, of its run function's module and of
+    this module."""
+    return code_version_of(adapter.packages, adapter.run)
+
+
+def code_version_of(packages: tuple[str, ...] | list[str], run: str) -> str:
     parts = [_isur_version()]
-    for pkg in (*adapter.packages, adapter.run.split(":")[0], __name__):
+    for pkg in (*packages, run.split(":")[0], __name__):
         parts.append(f"{pkg}@{_package_source_hash(pkg)}")
     return ";".join(dict.fromkeys(parts))
 
@@ -413,7 +421,7 @@ def build_tasks(cases: list[CaseRef], stages: list[str], planners: list[str], pa
                     if key not in tasks:
                         tasks[key] = Task(key, s, case.case_id, str(case.case_dir), who, p,
                                           label if (p or upstream) else "default", seed, upstream,
-                                          case.input_hash, versions[s], ad.run)
+                                          case.input_hash, versions[s], ad.run, ad.packages)
     return list(tasks.values())
 
 
@@ -489,6 +497,7 @@ def run_task(payload: dict) -> dict:
     """
     started_at = time.time()
     t0 = time.perf_counter()
+    cpu0 = time.process_time()
     box: dict[str, Any] = {}
     inp = TaskInput(payload["key"], payload["stage"], payload["case_id"], Path(payload["case_dir"]),
                     payload["planner"], dict(payload["params"]), int(payload["seed"]),
@@ -501,18 +510,26 @@ def run_task(payload: dict) -> dict:
             box["exc"] = exc
             box["tb"] = traceback.format_exc(limit=8)
 
+    expected = payload.get("code_version")
+    here = code_version_of(payload.get("code_packages", ()), payload["run"]) if expected else None
     th = threading.Thread(target=target, name=f"isur-task-{payload['key'][:8]}", daemon=True)
-    th.start()
-    th.join(float(payload["timeout_s"]))
+    if here == expected:
+        th.start()
+        th.join(float(payload["timeout_s"]))
     runtime = time.perf_counter() - t0
     record: dict[str, Any] = {
         "started_at": started_at, "finished_at": time.time(), "runtime_s": runtime,
+        "cpu_s": time.process_time() - cpu0,
         "worker": _worker_address(), "host": socket.gethostname(), "pid": os.getpid(),
         "error": None, "exit_code": None, "traceback": None, "metrics": {}, "artifacts": [], "figure": None,
-        "note": "", "restart_worker": False,
+        "note": "", "restart_worker": False, "code_mismatch": False,
     }
     artifacts: dict[str, bytes] = {}
-    if th.is_alive():
+    if here != expected:
+        record.update(status="failed", code_mismatch=True,
+                      error=f"this worker runs other code ({here}) than the batch ({expected}): "
+                            "install the same isur on every worker")
+    elif th.is_alive():
         record.update(status="timeout", error=f"no result after {payload['timeout_s']:g} s (per-task timeout)",
                       restart_worker=True)
         _stop_taking_tasks()

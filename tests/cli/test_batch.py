@@ -145,6 +145,19 @@ def test_run_task_turns_results_errors_and_hangs_into_records(tmp_path):
     assert 0.3 <= hung["runtime_s"] < 5
 
 
+def test_a_worker_with_other_code_runs_nothing(tmp_path, monkeypatch):
+    ds = bs.make_cases(tmp_path, 1)
+    log_dir = tmp_path / "log"
+    monkeypatch.setenv("ISUR_BATCH_TEST_LOG", str(log_dir))
+    payload = {**_payload(ds / "c00"), "code_version": "0;other@1", "code_packages": ["tests.cli.batch_stages"]}
+    rec = run_task(payload)["record"]
+    assert rec["status"] == "failed" and rec["code_mismatch"] and "other code" in rec["error"]
+    assert not log_dir.exists()
+    good = tasks.code_version_of(["tests.cli.batch_stages"], payload["run"])
+    assert run_task({**payload, "code_version": good})["record"]["status"] == "ok"
+    assert len(list(log_dir.iterdir())) == 1
+
+
 def test_flatten_metrics():
     import numpy as np
 
