@@ -706,3 +706,18 @@ def reproduce_target(name: str, out_dir: Path | str, seed: int = 0) -> dict[str,
         return {"target": name, "ok": all(checks.values()), "checks": checks, "rotation_benefit": b,
                 "figures": s["figures"], "logs": s["logs"]}
     raise TeleopError(f"unknown reproduction target {name!r}; choose one of {', '.join(REPRODUCE_TARGETS)}")
+
+
+def log_into(mlog, result: SwitchResult, t_offset_ns: int = 0) -> int:
+    """Write a switch's /teleop/* rows into an open ``execute.mcaplog.McapLog``.
+
+    For the needle runner, whose run.mcap already holds the autonomous part: pass
+    ``t_offset_ns = t_switch_in_the_run_ns - params.t_switch_s * 1e9`` so the switch instant
+    lines up with the run's clock. Returns the number of messages written.
+    """
+    for topic, schema in TELEOP_SCHEMAS.items():
+        mlog.register(topic, schema)
+    rows = result.log_rows()
+    for topic, t_ns, msg in sorted(rows, key=lambda r: r[1]):
+        mlog.write(topic, max(0, t_ns + int(t_offset_ns)), msg)
+    return len(rows)

@@ -69,15 +69,21 @@ def switch_figures(results: dict[str, Any], out: Path) -> list[str]:
     plt.close(fig)
     files.append("fig_4_22_z_detail.png")
 
-    fig, ax = plt.subplots(figsize=(8, 4))
-    ax.plot(two.t_s, two.tank_master_j, "r-", label="master tank")
-    ax.plot(two.t_s, two.tank_slave_j, "b--", label="slave tank")
+    fig, (ax, axz) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     th = two.params.tank
+    for a in (ax, axz):
+        a.plot(two.t_s, two.tank_master_j, "r-", label="master tank")
+        a.plot(two.t_s, two.tank_slave_j, "b--", label="slave tank")
+        a.set_ylabel("energy [J]")
     for v, nme in ((th.max_j, "T_max"), (th.available_j, "T_ava"), (th.request_j, "T_req"), (th.epsilon_j, "epsilon")):
         ax.axhline(v, color="0.6", lw=0.7, ls=":")
         ax.text(two.t_s[-1], v, nme, fontsize=7, va="bottom", ha="right")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("energy [J]")
+    lo = min(two.tank_master_j.min(), two.tank_slave_j.min())
+    hi = max(two.tank_master_j.max(), two.tank_slave_j.max())
+    pad = max(0.05 * (hi - lo), 1e-3)
+    axz.set_ylim(lo - pad, hi + pad)
+    axz.set_title("detail", fontsize=9)
+    axz.set_xlabel("t [s]")
     ax.set_title("Tank energies with teleoperation active (cf. Fig. 4.23)")
     ax.legend(loc="best")
     fig.tight_layout()

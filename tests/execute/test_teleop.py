@@ -222,3 +222,14 @@ def test_switch_from_a_detected_miss_extracts_and_reinserts():
     assert depth.min() < 0 < depth[-1]  # out of the tissue, then back in
     with pytest.raises(tp.TeleopError):
         tp.switch_params_from_state([0, 0], axis, 0.01)
+
+
+def test_log_into_an_open_run_log_with_an_offset(tmp_path):
+    pytest.importorskip("execute.mcaplog")
+    from execute.mcaplog import McapLog, read_messages
+
+    r = tp.run_switch_experiment("two-layer", _short(duration_s=0.5), 0)
+    with McapLog.open(tmp_path / "run.mcap") as mlog:
+        n = tp.log_into(mlog, r, t_offset_ns=5_000_000_000)
+    msgs = list(read_messages(tmp_path / "run.mcap"))
+    assert len(msgs) == n and min(m[2] for m in msgs) == 5_000_000_000
