@@ -44,8 +44,8 @@ def plan_baseline(problem: Problem, params: dict, seed: int, progress=None):
                 cc = tpts[pi]
                 cs = np.vstack([np.array(centers).reshape(-1, 3), cc])
                 hs = np.array(holes + [-1])
-                for h in problem.hole_order(cc, axis)[:limit]:
-                    if problem.compatible(len(centers), cc, int(h), cs, hs) is None:
+                for h in problem.candidates(len(centers), cc, axis, cs, hs, limit):
+                    if problem.needle_ok(cc, int(h)) is None:
                         u = problem.axis_of(cc, int(h))
                         q = tpts[unc] - cc
                         t = q @ u

@@ -40,15 +40,37 @@ def capsule_object(entry_m: np.ndarray, tip_m: np.ndarray, radius_m: float):
     return fcl.CollisionObject(fcl.Capsule(radius_m, length), tf)
 
 
-def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> float:
-    """Closest distance between segments p0-p1 and q0-q1 (closed form, clamped)."""
-    u, v, w = p1 - p0, q1 - q0, p0 - q0
-    a, b, c, d, e = u @ u, u @ v, v @ v, u @ w, v @ w
-    den = a * c - b * b
-    s = 0.0 if den < 1e-18 else float(np.clip((b * e - c * d) / den, 0.0, 1.0))
-    t = float(np.clip((b * s + e) / c, 0.0, 1.0)) if c > 0 else 0.0
-    s = float(np.clip((b * t - d) / a, 0.0, 1.0)) if a > 0 else 0.0
-    return float(np.linalg.norm(p0 + s * u - (q0 + t * v)))
+def segment_distance(p0, p1, q0, q1) -> float:
+    """Closest distance between segments p0-p1 and q0-q1 (Ericson's clamped closed form, scalar)."""
+    return float(segment_distance_many(np.asarray(p0, float)[None], np.asarray(p1, float)[None],
+                                       np.asarray(q0, float), np.asarray(q1, float))[0])
+
+
+def segment_distance_many(P0: np.ndarray, P1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+    """(m,) closest distances between segments P0[i]-P1[i] and the one segment q0-q1."""
+    d1 = P1 - P0
+    d2 = q1 - q0
+    r = P0 - q0
+    a = np.einsum("ij,ij->i", d1, d1)
+    e = float(d2 @ d2)
+    f = r @ d2
+    c = np.einsum("ij,ij->i", d1, r)
+    b = d1 @ d2
+    tiny = 1e-24
+    safe_a = np.where(a > tiny, a, 1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if e <= tiny:  # q is a point
+            s = np.where(a > tiny, np.clip(-c / safe_a, 0.0, 1.0), 0.0)
+            t = np.zeros_like(s)
+        else:
+            denom = a * e - b * b
+            s = np.where(denom > 1e-12 * np.maximum(a * e, tiny), np.clip((b * f - c * e) / np.where(denom > 0, denom, 1.0), 0.0, 1.0), 0.0)
+            t = (b * s + f) / e
+            s = np.where(t < 0, np.clip(-c / safe_a, 0.0, 1.0), np.where(t > 1, np.clip((b - c) / safe_a, 0.0, 1.0), s))
+            s = np.where(a > tiny, s, 0.0)
+            t = np.where(a > tiny, np.clip(t, 0.0, 1.0), np.clip(f / e, 0.0, 1.0))
+    diff = P0 + d1 * s[:, None] - (q0 + d2 * t[:, None])
+    return np.sqrt(np.einsum("ij,ij->i", diff, diff))
 
 
 @dataclass

@@ -208,10 +208,11 @@ def ellipsoid_level(points: np.ndarray, centers: np.ndarray, axes: np.ndarray, a
 
 @dataclass
 class DefectField:
-    """The static part of the defect discretisation.
+    """The static part of the defect discretisation, on a dense grid.
 
-    ``points`` (P, 3) float RAS metres; ``cls`` (P,) int8 static class; ``grid`` and ``flat_index``
-    map back to the volume (for connected regions); ``center_m`` is the target's centre of mass.
+    ``points`` (P, 3) float RAS metres, all grid points in C order; ``cls`` (P,) int8 static class;
+    ``flat_index`` maps each point to its grid cell (the identity for a dense field);
+    ``center_m`` is the target's centre of mass.
     """
 
     points: np.ndarray
@@ -224,6 +225,37 @@ class DefectField:
     @property
     def is_target(self) -> np.ndarray:
         return self.cls <= TARGET_SURFACE
+
+
+def surface_distance(mesh: trimesh.Trimesh, pts: np.ndarray) -> np.ndarray:
+    """(P,) float: exact unsigned distance (m) from points to the mesh surface (open3d raycasting scene)."""
+    if len(pts) == 0:
+        return np.zeros(0)
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
+                        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
+    return scene.compute_distance(o3d.core.Tensor(np.ascontiguousarray(pts, np.float32))).numpy().astype(float)
+
+
+def grow_mask(mesh: trimesh.Trimesh, grid: PointGrid, inside: np.ndarray, grow_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(target mask, approximate distance) for mesh + ``grow_m`` on ``grid``.
+
+    The voxel distance transform gives the distance to the nearest inside voxel centre; the surface
+    lies up to a voxel diagonal closer, so points in that uncertain layer get the exact surface
+    distance instead. Points inside the mesh have distance 0.
+    """
+    s = grid.spacing_m
+    dist = distance_to_mask(inside, s)
+    layer = (~inside) & (dist <= grow_m + np.sqrt(3.0) * s)
+    idx = np.flatnonzero(layer.ravel())
+    exact = surface_distance(mesh, grid.points()[idx]) if idx.size else np.zeros(0)
+    d = dist.ravel().astype(float)
+    d[idx] = exact
+    d[inside.ravel()] = 0.0
+    d = d.reshape(grid.shape)
+    return inside | (d <= grow_m), d
 
 
 def build_defect_field(tumor: trimesh.Trimesh, *, grow_m: float, shell_m: float, reach_m: float,
@@ -242,17 +274,15 @@ def build_defect_field(tumor: trimesh.Trimesh, *, grow_m: float, shell_m: float,
         pts = grid.points()
         inside = np.zeros(grid.shape, bool)
         inside.ravel()[np.argmin(np.linalg.norm(pts - tumor.centroid, axis=1))] = True
-    dist = distance_to_mask(inside, spacing_m)
-    target = inside | (dist <= grow_m)
+    target, dist = grow_mask(tumor, grid, inside, grow_m)
     surface = boundary_of(target)
     cls = np.full(grid.shape, EXTERNAL, np.int8)
     cls[(dist <= shell_m) & ~target] = SHELL
     cls[target] = TARGET_INTERIOR
     cls[surface] = TARGET_SURFACE
-    keep = (dist <= grow_m + reach_m + spacing_m).ravel()
-    pts = grid.points()[keep]
-    flat_index = np.flatnonzero(keep)
-    ccls = cls.ravel()[keep]
+    pts = grid.points()
+    flat_index = np.arange(len(pts))
+    ccls = cls.ravel()
     tgt = ccls <= TARGET_SURFACE
     center = pts[tgt].mean(axis=0)
     vol = float(tgt.sum()) * spacing_m ** 3
@@ -266,5 +296,5 @@ def target_fine_points(tumor: trimesh.Trimesh, grow_m: float, spacing_m: float) 
     grid = PointGrid.covering(lo - grow_m - 2 * spacing_m, hi + grow_m + 2 * spacing_m, spacing_m)
     inside = inside_mesh_grid(tumor, grid)
     if grow_m > 0:
-        inside = inside | (distance_to_mask(inside, spacing_m) <= grow_m)
+        inside, _ = grow_mask(tumor, grid, inside, grow_m)
     return grid.points()[inside.ravel()]

@@ -30,10 +30,12 @@ PLANNERS = ("thesis", "baseline")
 DEFAULT_PARAMS: dict[str, Any] = {
     # defect discretisation
     "defect_spacing_mm": 1.5,  # planning grid of defect points (tumour, shell, surroundings)
-    "coverage_safety_mm": 1.0,  # the planning target is tumour + target_margin + this (grid discretisation)
+    "coverage_safety_mm": 0.5,  # the planning target is tumour + target_margin + this (grid discretisation)
     "coverage_safety_step_mm": 0.5,  # added to the safety when the planner's own fine check finds a gap
     "coverage_retries": 2,
     "fine_check_spacing_mm": 0.5,  # the planner's own final coverage check (the verifier also uses 0.5 mm)
+    "fine_check_grow_mm": 0.3,  # the fine check covers tumour + margin + this, so that seams thinner than
+    # its grid, which a differently placed verifier grid could catch, are closed too
     "clearance_safety_mm": 0.25,  # added to each forbidden structure's clearance
     "separation_safety_mm": 0.25,  # added to min_needle_separation_mm
     # force-field weights W_i (thesis eq. 4.1): > 0 attract, < 0 repel
@@ -44,8 +46,9 @@ DEFAULT_PARAMS: dict[str, Any] = {
     "w_T_S": 4.0,
     "objective": "weighted",  # "weighted": f = sum |W_i| N_i; "thesis": f = |sum W_i N_i| (eq. 4.2 as printed)
     # phase 1
-    "initial_packing_efficiency": 0.5,  # fraction of an iceball's volume counted as useful when estimating n
-    "initial_extent_overlap": 0.85,  # fraction of an iceball's extent counted when tiling the target's extents
+    "initial_packing_efficiency": 1.0,  # fraction of an iceball's volume counted as useful when estimating n
+    "initial_extent_overlap": 1.0,  # fraction of an iceball's extent counted when tiling the target's extents
+    # (1.0 and 1.0 make the estimate a lower bound: phase 5 and the outer loop add iceballs as needed)
     "circle_radius_fraction": 1.0,  # of the inscribed circle's radius (1.0 = the thesis's inscribed circle)
     # phase 2
     "bubble_iterations": 200,
@@ -71,6 +74,8 @@ DEFAULT_PARAMS: dict[str, Any] = {
     "max_added": 2,
     # beyond the thesis
     "prune_redundant": True,
+    "repair_steps_mm": [0.5, 1.0, 2.0],  # pivoting steps tried when closing gaps found by the fine check
+    "repair_max_iters": 20,
     # baseline
     "baseline_restarts": 12,
     "baseline_candidates": 24,
@@ -91,7 +96,12 @@ def resolve_params(params: dict | None) -> dict:
             raise ParameterError(f"--param {k}: unknown planner parameter (known: {', '.join(sorted(DEFAULT_PARAMS))})")
         d = DEFAULT_PARAMS[k]
         try:
-            if isinstance(d, bool):
+            if isinstance(d, list):
+                vals = v if isinstance(v, list) else [x for x in str(v).strip("[]").split(",") if x.strip()]
+                out[k] = [float(x) for x in vals]
+                if not out[k] or not all(np.isfinite(out[k])):
+                    raise ValueError(v)
+            elif isinstance(d, bool):
                 if isinstance(v, str):
                     if v.lower() not in ("true", "false", "1", "0", "yes", "no"):
                         raise ValueError(v)
@@ -168,15 +178,12 @@ def input_hashes(case: CryoCase) -> dict[str, str]:
     return out
 
 
-def _fine_uncovered(anatomy: Anatomy, case: CryoCase, centers, axes, problem, params) -> int:
-    from cryoplan.defects import ellipsoid_inside, target_fine_points
+def _fine_points(anatomy: Anatomy, case: CryoCase, params) -> np.ndarray:
+    from cryoplan.defects import target_fine_points
 
-    pts = target_fine_points(anatomy.target.mesh, case.constraints.target_margin_mm * constants.MM,
-                             params["fine_check_spacing_mm"] * constants.MM)
-    inside = np.zeros(len(pts), bool)
-    for c, u in zip(centers, axes):
-        inside |= ellipsoid_inside(pts, c, u, problem.a_m, problem.c_m)
-    return int((~inside).sum())
+    return target_fine_points(anatomy.target.mesh,
+                              (case.constraints.target_margin_mm + params["fine_check_grow_mm"]) * constants.MM,
+                              params["fine_check_spacing_mm"] * constants.MM)
 
 
 def _blocking(problem, attempts, case) -> tuple[str, dict]:
@@ -231,7 +238,7 @@ def plan_case(case: CryoCase, anatomy: Anatomy | None = None, *, planner: str = 
     """Plan the probes of ``case``. Never raises for infeasibility: see ``outcome.feasible``/``diagnostics``."""
     from cryoplan.baseline import plan_baseline
     from cryoplan.report import render_report
-    from cryoplan.thesis import plan_thesis, refine
+    from cryoplan.thesis import plan_thesis, refine, repair_gaps
     from cryoplan.verify import verify_plan
 
     if planner not in PLANNERS:
@@ -244,6 +251,7 @@ def plan_case(case: CryoCase, anatomy: Anatomy | None = None, *, planner: str = 
     hashes = input_hashes(case)
     safety = p["coverage_safety_mm"]
     result = None
+    fine_pts = None
     problem = None
     attempts: list = []
     diag: dict[str, Any] = {"planner": planner, "case_id": case.case_id, "passes": []}
@@ -273,10 +281,15 @@ def plan_case(case: CryoCase, anatomy: Anatomy | None = None, *, planner: str = 
             break
         ev, holes = result
         t1 = time.perf_counter()
-        gaps = _fine_uncovered(anatomy, case, ev.centers, ev.axes, problem, p)
+        if fine_pts is None:
+            fine_pts = _fine_points(anatomy, case, p)
+        hist: list = []
+        gaps = repair_gaps(problem, ev, holes, fine_pts, p, hist)
         timings[f"fine_check_s[{retry}]"] = time.perf_counter() - t1
         diag["passes"][-1]["fine_uncovered_points"] = gaps
+        diag["passes"][-1]["repair"] = hist
         if gaps == 0:
+            result = (ev, holes)
             break
         safety += p["coverage_safety_step_mm"]
         if retry == int(p["coverage_retries"]):

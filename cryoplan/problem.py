@@ -15,7 +15,7 @@ import numpy as np
 
 from cryoplan import constants
 from cryoplan.collision import NeedleChecker
-from cryoplan.defects import EXTERNAL, SHELL, TARGET_INTERIOR, TARGET_SURFACE, DefectField, ellipsoid_inside
+from cryoplan.defects import EXTERNAL, SHELL, TARGET_INTERIOR, TARGET_SURFACE, DefectField
 
 log = logging.getLogger(__name__)
 
@@ -103,14 +103,27 @@ class Problem:
         return self.needle_ok(center, hole)
 
     def candidates(self, j: int, center: np.ndarray, pref_axis, centers, holes, limit: int) -> np.ndarray:
-        """``hole_order`` filtered by the inter-needle angle to every other assigned needle (vectorised)."""
+        """``hole_order`` filtered by inter-needle angle and shaft separation to every other assigned
+        needle (vectorised over holes); what is left needs only the fcl clearance query."""
+        from cryoplan.collision import segment_distance_many
+
         order = self.hole_order(center, pref_axis)
         others = [k for k in range(len(centers)) if k != j and holes[k] >= 0]
         if others and len(order):
             dirs = self.hole_dirs(center)[order]
             od = np.array([self.axis_of(np.asarray(centers[k]), int(holes[k])) for k in others])
             cosmin = np.cos(self.max_angle_rad + ANGLE_TOL_RAD)
-            order = order[(dirs @ od.T >= cosmin).all(axis=1)]
+            keep = (dirs @ od.T >= cosmin).all(axis=1)
+            order, dirs = order[keep], dirs[keep]
+            entries = self.holes_m[order]
+            tips = center + dirs * self.offset_m
+            for k in others:
+                if not len(order):
+                    break
+                e, t, _ = self.needle(np.asarray(centers[k]), int(holes[k]))
+                sep = segment_distance_many(entries, tips, e, t) - 2 * self.radius_m
+                keep = sep >= self.min_sep_m
+                order, entries, tips = order[keep], entries[keep], tips[keep]
         return order[:limit]
 
     def axis_of(self, center: np.ndarray, hole: int) -> np.ndarray:
@@ -123,48 +136,102 @@ class Problem:
 
 
 class Evaluator:
-    """Membership of every defect point in every iceball, with incremental single-iceball updates."""
+    """Membership of every defect point in every iceball, with incremental single-iceball updates.
+
+    Each iceball's membership is kept only inside its axis-aligned bounding box on the dense grid
+    (``(box, sub)``), so moving one iceball costs the size of its box, not of the grid.
+    """
 
     def __init__(self, problem: Problem, centers: np.ndarray, axes: np.ndarray):
         self.p = problem
         f = problem.field
         self.points = f.points
-        self._pts32 = f.points.astype(np.float32)
-        self._x = f.points[:, 0]  # non-decreasing: the defect points keep the grid's x-major order
         self.cls = f.cls
+        self.shape = f.grid.shape
+        self.grid_axes = f.grid.axes()
         self.interior = f.cls == TARGET_INTERIOR
         self.surface = f.cls == TARGET_SURFACE
         self.target = self.interior | self.surface
         self.shell = f.cls == SHELL
         self.external = f.cls == EXTERNAL
         self.n_target = int(self.target.sum())
+        self.target_idx = np.flatnonzero(self.target)
         self.centers = np.array(centers, float).reshape(-1, 3)
         self.axes = np.array(axes, float).reshape(-1, 3)
-        self.rows = np.stack([self._row(c, u) for c, u in zip(self.centers, self.axes)]) if len(self.centers) else \
-            np.zeros((0, len(self.points)), bool)
-        self.count = self.rows.sum(axis=0).astype(np.int16)
+        self.rows = [self._row(c, u) for c, u in zip(self.centers, self.axes)]
+        self.count = np.zeros(len(self.points), np.int16)
+        for r in self.rows:
+            self._add(self.count, r, 1)
+        self.cls3 = self.cls.reshape(self.shape)
+        self._counts = self._full_counts(self.count)
+        self._trial_counts: tuple | None = None  # (count array, its counts) of the last trial
 
-    def _row(self, center, axis) -> np.ndarray:
-        reach = max(self.p.a_m, self.p.c_m)
-        lo, hi = np.searchsorted(self._x, [center[0] - reach, center[0] + reach])
-        row = np.zeros(len(self.points), bool)
-        row[lo:hi] = ellipsoid_inside(self._pts32[lo:hi], np.float32(center), np.float32(axis),
-                                      self.p.a_m, self.p.c_m)
-        return row
+    def _row(self, center, axis):
+        """((i0, i1, j0, j1, k0, k1), sub-box bool) of the ellipsoid's grid points."""
+        a, c = self.p.a_m, self.p.c_m
+        u = np.asarray(axis, float)
+        half = np.sqrt(a * a * (1 - u * u) + c * c * u * u)
+        g = self.p.field.grid
+        o = np.asarray(g.origin_m)
+        lo = np.clip(np.ceil((center - half - o) / g.spacing_m).astype(int), 0, self.shape)
+        hi = np.clip(np.floor((center + half - o) / g.spacing_m).astype(int) + 1, 0, self.shape)
+        box = (lo[0], hi[0], lo[1], hi[1], lo[2], hi[2])
+        if np.any(hi <= lo):
+            return box, np.zeros((max(hi[0] - lo[0], 0), max(hi[1] - lo[1], 0), max(hi[2] - lo[2], 0)), bool)
+        X = (self.grid_axes[0][lo[0]:hi[0]] - center[0])[:, None, None]
+        Y = (self.grid_axes[1][lo[1]:hi[1]] - center[1])[None, :, None]
+        Z = (self.grid_axes[2][lo[2]:hi[2]] - center[2])[None, None, :]
+        t = X * u[0] + Y * u[1] + Z * u[2]
+        r2 = X * X + Y * Y + Z * Z - t * t
+        return box, r2 / (a * a) + t * t / (c * c) <= 1.0
+
+    def _add(self, count: np.ndarray, row, sign: int) -> None:
+        (i0, i1, j0, j1, k0, k1), sub = row
+        if sub.size:
+            v = count.reshape(self.shape)
+            if sign > 0:
+                v[i0:i1, j0:j1, k0:k1] += sub
+            else:
+                v[i0:i1, j0:j1, k0:k1] -= sub
+
+    def row_full(self, j: int) -> np.ndarray:
+        """(P,) bool membership of iceball j."""
+        out = np.zeros(self.shape, bool)
+        (i0, i1, j0, j1, k0, k1), sub = self.rows[j]
+        out[i0:i1, j0:j1, k0:k1] = sub
+        return out.ravel()
 
     @property
     def n(self) -> int:
         return len(self.centers)
 
     def counts(self, count: np.ndarray | None = None) -> dict[str, int]:
-        c = self.count if count is None else count
+        """Number of defect points of each type (for the committed state, or a trial's count array)."""
+        if count is None or count is self.count:
+            return dict(self._counts)
+        if self._trial_counts is not None and self._trial_counts[0] is count:
+            return dict(self._trial_counts[1])
+        return self._full_counts(count)
+
+    def _box_counts(self, c3: np.ndarray, cls3: np.ndarray) -> np.ndarray:
+        frozen = c3 > 0
+        return np.array([
+            np.count_nonzero(frozen & (cls3 == EXTERNAL)),
+            np.count_nonzero(frozen & (cls3 == SHELL)),
+            np.count_nonzero(c3 >= 2),
+            np.count_nonzero(~frozen & (cls3 == TARGET_INTERIOR)),
+            np.count_nonzero(~frozen & (cls3 == TARGET_SURFACE)),
+        ])
+
+    def _full_counts(self, count: np.ndarray) -> dict[str, int]:
+        c = count
         frozen = c > 0
         return {
-            "T_E": int((self.external & frozen).sum()),
-            "T_C": int((self.shell & frozen).sum()),
-            "I_I": int((c >= 2).sum()),
-            "T_I": int((self.interior & ~frozen).sum()),
-            "T_S": int((self.surface & ~frozen).sum()),
+            "T_E": int(np.count_nonzero(self.external & frozen)),
+            "T_C": int(np.count_nonzero(self.shell & frozen)),
+            "I_I": int(np.count_nonzero(c >= 2)),
+            "T_I": int(np.count_nonzero(self.interior & ~frozen)),
+            "T_S": int(np.count_nonzero(self.surface & ~frozen)),
         }
 
     def objective(self, counts: dict[str, int]) -> float:
@@ -177,17 +244,42 @@ class Evaluator:
         c = self.count if count is None else count
         return self.target & (c == 0)
 
-    def covered_target(self, count: np.ndarray | None = None) -> int:
+    def uncovered_idx(self, count: np.ndarray | None = None) -> np.ndarray:
+        """Flat indices of the uncovered target points."""
         c = self.count if count is None else count
-        return int((self.target & (c > 0)).sum())
+        return self.target_idx[c[self.target_idx] == 0]
+
+    def covered_target(self, count: np.ndarray | None = None) -> int:
+        n = self.counts(count)
+        return self.n_target - n["T_I"] - n["T_S"]
+
+    def box_groups(self, j: int) -> dict[str, np.ndarray]:
+        """Points of iceball j that are T_E, T_C and I_I defects, as (m, 3) coordinate arrays."""
+        (i0, i1, j0, j1, k0, k1), sub = self.rows[j]
+        sl = (slice(i0, i1), slice(j0, j1), slice(k0, k1))
+        cls = self.cls.reshape(self.shape)[sl]
+        cnt = self.count.reshape(self.shape)[sl]
+        out = {}
+        for name, m in (("T_E", sub & (cls == EXTERNAL)), ("T_C", sub & (cls == SHELL)), ("I_I", sub & (cnt >= 2))):
+            ii, jj, kk = np.nonzero(m)
+            out[name] = np.stack([self.grid_axes[0][i0 + ii], self.grid_axes[1][j0 + jj], self.grid_axes[2][k0 + kk]], axis=1)
+        return out
 
     def trial(self, j: int, center, axis):
         """(count, row) if iceball j moved to (center, axis), without committing."""
-        row = self._row(center, axis)
+        row = self._row(np.asarray(center, float), axis)
+        count = self.count.copy()
+        boxes = [row[0]]
         if j < self.n:
-            count = self.count - self.rows[j] + row
-        else:
-            count = self.count + row
+            self._add(count, self.rows[j], -1)
+            boxes.append(self.rows[j][0])
+        self._add(count, row, 1)
+        b = np.array(boxes)
+        sl = (slice(b[:, 0].min(), b[:, 1].max()), slice(b[:, 2].min(), b[:, 3].max()), slice(b[:, 4].min(), b[:, 5].max()))
+        delta = self._box_counts(count.reshape(self.shape)[sl], self.cls3[sl]) - \
+            self._box_counts(self.count.reshape(self.shape)[sl], self.cls3[sl])
+        new = {k: int(self._counts[k] + d) for k, d in zip(("T_E", "T_C", "I_I", "T_I", "T_S"), delta)}
+        self._trial_counts = (count, new)
         return count, row
 
     def commit(self, j: int, center, axis, count=None, row=None) -> None:
@@ -200,19 +292,29 @@ class Evaluator:
         else:
             self.centers = np.vstack([self.centers, center])
             self.axes = np.vstack([self.axes, axis])
-            self.rows = np.vstack([self.rows, row[None]])
-        self.count = count.astype(np.int16)
+            self.rows.append(row)
+        new = self.counts(count)
+        self.count = count
+        self._counts = new
+
+    def count_without(self, j: int) -> np.ndarray:
+        count = self.count.copy()
+        self._add(count, self.rows[j], -1)
+        return count
 
     def remove(self, j: int) -> None:
-        self.count = (self.count - self.rows[j]).astype(np.int16)
+        self.count = self.count_without(j)
+        self._counts = self._full_counts(self.count)
         keep = np.arange(self.n) != j
-        self.centers, self.axes, self.rows = self.centers[keep], self.axes[keep], self.rows[keep]
+        self.centers, self.axes = self.centers[keep], self.axes[keep]
+        del self.rows[j]
 
     def copy(self) -> "Evaluator":
         other = object.__new__(Evaluator)
         other.__dict__.update(self.__dict__)
         other.centers, other.axes = self.centers.copy(), self.axes.copy()
-        other.rows, other.count = self.rows.copy(), self.count.copy()
+        other.rows, other.count = list(self.rows), self.count.copy()
+        other._counts, other._trial_counts = dict(self._counts), None
         return other
 
 

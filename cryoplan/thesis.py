@@ -90,11 +90,14 @@ def initial_count(problem: Problem, axis: np.ndarray, params: dict) -> int:
     v_t = problem.field.target_volume_m3
     e1, e2 = _transverse_basis(axis, ev_pts)
     q = ev_pts - ev_pts.mean(axis=0)
-    ext = [np.ptp(q @ e) for e in (axis, e1, e2)]
+    s = problem.field.grid.spacing_m
+    # area of the target's projection on the plane across the needles, by occupied cells
+    cells = np.unique(np.floor(np.stack([q @ e1, q @ e2], axis=1) / s).astype(np.int64), axis=0)
+    area = len(cells) * s * s
     eff = params["initial_packing_efficiency"]
     k = params["initial_extent_overlap"]
-    n_ext = (math.ceil(ext[0] / (2 * problem.c_m * k)) * math.ceil(ext[1] / (2 * problem.a_m * k))
-             * math.ceil(ext[2] / (2 * problem.a_m * k)))
+    n_ext = (math.ceil(area / (math.pi * problem.a_m ** 2 * k) - 1e-9)
+             * math.ceil(np.ptp(q @ axis) / (2 * problem.c_m * k) - 1e-9))
     n = 1
     while n < problem.max_probes and (n * eff * v_ice < v_t or n < n_ext):
         n += 1
@@ -186,34 +189,29 @@ def bubble_packing(problem: Problem, centers: np.ndarray, axis: np.ndarray, para
 
 
 def _force(ev: Evaluator, j: int, weights: dict[str, float]) -> np.ndarray:
-    """Force-field displacement direction * magnitude (metres) for iceball j: sum_i W_i d_i^2 e_i."""
-    c = ev.centers[j]
-    inj = ev.rows[j]
-    groups = {
-        "T_E": inj & ev.external,
-        "T_C": inj & ev.shell,
-        "I_I": inj & (ev.count >= 2),
-    }
-    unc = ev.uncovered()
-    if unc.any():
-        idx = np.flatnonzero(unc)
-        if ev.n > 1:
-            from cryoplan.defects import ellipsoid_level
+    """Force-field displacement (metres, before the step factor) for iceball j: sum_i W_i d_i^2 e_i.
 
-            lvl = ellipsoid_level(ev.points[idx], ev.centers, ev.axes, ev.p.a_m, ev.p.c_m)
-            mine = idx[np.argmin(lvl, axis=0) == j]
+    Repulsive defects of iceball j are its own points of type T_E, T_C, I_I; attractive defects
+    (uncovered T_I, T_S points) belong to the iceball nearest in ellipsoidal distance.
+    """
+    from cryoplan.defects import ellipsoid_level
+
+    c = ev.centers[j]
+    groups = ev.box_groups(j)
+    unc = ev.uncovered_idx()
+    if unc.size:
+        if ev.n > 1:
+            lvl = ellipsoid_level(ev.points[unc], ev.centers, ev.axes, ev.p.a_m, ev.p.c_m)
+            mine = unc[np.argmin(lvl, axis=0) == j]
         else:
-            mine = idx
-        sel = np.zeros(len(ev.points), bool)
-        sel[mine] = True
-        groups["T_I"] = sel & ev.interior
-        groups["T_S"] = sel & ev.surface
+            mine = unc
+        groups["T_I"] = ev.points[mine[ev.interior[mine]]]
+        groups["T_S"] = ev.points[mine[ev.surface[mine]]]
     F = np.zeros(3)
-    for name, m in groups.items():
-        if not m.any():
+    for name, pts in groups.items():
+        if len(pts) == 0:
             continue
-        com = ev.points[m].mean(axis=0)
-        dv = com - c
+        dv = pts.mean(axis=0) - c
         d = np.linalg.norm(dv)
         if d < 1e-12:
             continue
@@ -257,7 +255,7 @@ def force_field(ev: Evaluator, params: dict, problem: Problem, holes: np.ndarray
                 norm /= 2
         if history is not None:
             history.append({"phase": "force_field" if holes is None else "force_field_pivot", "sweep": sweep,
-                            "f": f_cur, "uncovered": int(ev.uncovered().sum())})
+                            "f": f_cur, "uncovered": int(ev.uncovered_idx().size)})
         if not moved:
             break
     return accepted
@@ -317,22 +315,24 @@ def assign_holes(problem: Problem, ev: Evaluator, params: dict, history: list | 
             for j in range(n):
                 ev.commit(j, centers[j], problem.axis_of(centers[j], int(holes[j])))
             if history is not None:
-                history.append({"phase": "assign_holes", "uncovered": int(ev.uncovered().sum())})
+                history.append({"phase": "assign_holes", "uncovered": int(ev.uncovered_idx().size)})
             return holes
     return None
 
 
 def uncovered_regions(ev: Evaluator) -> list[np.ndarray]:
     """Connected uncovered target regions, largest first: each an index array into the defect points."""
-    unc = ev.uncovered()
-    if not unc.any():
+    idx = ev.uncovered_idx()
+    if idx.size == 0:
         return []
     grid = ev.p.field.grid
     vol = np.zeros(int(np.prod(grid.shape)), bool)
-    vol[ev.p.field.flat_index[unc]] = True
+    vol[ev.p.field.flat_index[idx]] = True
     lab, k = label_components(vol.reshape(grid.shape))
-    lab_pts = lab.ravel()[ev.p.field.flat_index]
-    regions = [np.flatnonzero((lab_pts == r) & unc) for r in range(1, k + 1)]
+    labs = lab.ravel()[ev.p.field.flat_index[idx]]
+    order = np.argsort(labs, kind="stable")
+    cuts = np.flatnonzero(np.diff(labs[order])) + 1
+    regions = [idx[np.sort(g)] for g in np.split(order, cuts)]
     regions.sort(key=lambda r: (-len(r), int(r[0])))
     return regions
 
@@ -379,7 +379,7 @@ def rotate_toward_regions(problem: Problem, ev: Evaluator, holes: np.ndarray, pa
         improved += 1
         if history is not None:
             history.append({"phase": "rotate", "iceball": j, "hole": h, "gain": gain,
-                            "uncovered": int(ev.uncovered().sum())})
+                            "uncovered": int(ev.uncovered_idx().size)})
     return improved
 
 
@@ -439,7 +439,7 @@ def add_iceball(problem: Problem, ev: Evaluator, holes: np.ndarray, params: dict
                 break
             ev.commit(j, c_new, axis, count, row)
     if history is not None:
-        history.append({"phase": "add_iceball", "regions": len(regions), "n": ev.n, "uncovered": int(ev.uncovered().sum())})
+        history.append({"phase": "add_iceball", "regions": len(regions), "n": ev.n, "uncovered": int(ev.uncovered_idx().size)})
     return allh
 
 
@@ -452,10 +452,10 @@ def prune_redundant(ev: Evaluator, holes: np.ndarray) -> np.ndarray:
     while ev.n > 1:
         best = None
         for j in range(ev.n):
-            count = ev.count - ev.rows[j]
-            if (ev.target & (count == 0)).any():
+            count = ev.count_without(j)
+            if (count[ev.target_idx] == 0).any():
                 continue
-            healthy = int(((~ev.target) & ev.rows[j] & (count == 0)).sum())
+            healthy = int(((~ev.target) & ev.row_full(j) & (count == 0)).sum())
             if best is None or healthy > best[0]:
                 best = (healthy, j)
         if best is None:
@@ -477,11 +477,11 @@ def run_phases(problem: Problem, n: int, axis: np.ndarray, params: dict, progres
     history.append({"phase": "initial", "n": n})
     centers = bubble_packing(problem, centers, axis, params)
     ev = Evaluator(problem, centers, np.repeat(axis[None], n, axis=0))
-    history.append({"phase": "bubble_packing", "uncovered": int(ev.uncovered().sum())})
+    history.append({"phase": "bubble_packing", "uncovered": int(ev.uncovered_idx().size)})
     force_field(ev, params, problem, None, history)
     if progress:
         progress(f"force field done (n={n})")
-    unc_frac = ev.uncovered().sum() / max(ev.n_target, 1)
+    unc_frac = ev.uncovered_idx().size / max(ev.n_target, 1)
     if unc_frac > params["orientation_worth_fraction"] and n < problem.max_probes:
         history.append({"phase": "not_worth_orienting", "uncovered_fraction": float(unc_frac)})
         return Attempt(ev.centers, -np.ones(ev.n, int), ev, False, history)
@@ -489,11 +489,11 @@ def run_phases(problem: Problem, n: int, axis: np.ndarray, params: dict, progres
     if holes is None:
         history.append({"phase": "assign_holes_failed"})
         return Attempt(ev.centers, -np.ones(ev.n, int), ev, False, history)
-    if ev.uncovered().any():
+    if ev.uncovered_idx().size > 0:
         force_field(ev, params, problem, holes, history)
         rotate_toward_regions(problem, ev, holes, params, history)
     added = 0
-    while ev.uncovered().any() and added < int(params["max_added"]) and ev.n < problem.max_probes:
+    while ev.uncovered_idx().size > 0 and added < int(params["max_added"]) and ev.n < problem.max_probes:
         new = add_iceball(problem, ev, holes, params, history)
         if new is None:
             break
@@ -501,7 +501,7 @@ def run_phases(problem: Problem, n: int, axis: np.ndarray, params: dict, progres
         added += 1
         force_field(ev, params, problem, holes, history)
         rotate_toward_regions(problem, ev, holes, params, history)
-    complete = not ev.uncovered().any()
+    complete = not ev.uncovered_idx().size > 0
     if complete and params["prune_redundant"]:
         holes = prune_redundant(ev, holes)
     return Attempt(ev.centers.copy(), holes, ev, complete, history)
@@ -514,10 +514,10 @@ def refine(problem: Problem, centers: np.ndarray, holes: np.ndarray, params: dic
     ev = Evaluator(problem, centers, axes)
     holes = np.array(holes, int)
     added = 0
-    if ev.uncovered().any():
+    if ev.uncovered_idx().size > 0:
         force_field(ev, params, problem, holes, history)
         rotate_toward_regions(problem, ev, holes, params, history)
-    while ev.uncovered().any() and added < int(params["max_added"]) and ev.n < problem.max_probes:
+    while ev.uncovered_idx().size > 0 and added < int(params["max_added"]) and ev.n < problem.max_probes:
         new = add_iceball(problem, ev, holes, params, history)
         if new is None:
             break
@@ -525,7 +525,7 @@ def refine(problem: Problem, centers: np.ndarray, holes: np.ndarray, params: dic
         added += 1
         force_field(ev, params, problem, holes, history)
         rotate_toward_regions(problem, ev, holes, params, history)
-    complete = not ev.uncovered().any()
+    complete = not ev.uncovered_idx().size > 0
     if complete and params["prune_redundant"]:
         holes = prune_redundant(ev, holes)
     return Attempt(ev.centers.copy(), holes, ev, complete, history)
@@ -543,3 +543,73 @@ def plan_thesis(problem: Problem, params: dict, progress=None) -> tuple[Attempt 
             return att, attempts
         n = max(n + 1, att.evaluator.n)
     return None, attempts
+
+
+# ----------------------------------------------------------------------------------------------
+# beyond the thesis: repair of gaps the coarse defect grid cannot see
+
+
+def repair_gaps(problem: Problem, ev: Evaluator, holes: np.ndarray, fine_pts: np.ndarray, params: dict,
+                history: list | None = None) -> int:
+    """Close gaps found by the fine check (seams between iceballs, thinner than the defect grid).
+
+    Each gap cluster's nearest iceball is moved by small pivoting steps toward it (its hole fixed) or
+    rotated to a neighbouring hole; a move is kept when the fine gap count drops, the planning grid
+    stays fully covered and every needle constraint holds. Returns the number of gap points left.
+    """
+    from cryoplan.defects import ellipsoid_level
+
+    a, c = problem.a_m, problem.c_m
+    lvl = ellipsoid_level(fine_pts, ev.centers, ev.axes, a, c)  # (n, F)
+    # only points near the union's boundary can change state under moves of a few mm
+    reach = max(params["repair_steps_mm"]) * MM / min(a, c) + 0.1
+    near = lvl.min(axis=0) > 1.0 - reach
+    fine_pts, lvl = fine_pts[near], lvl[:, near]
+
+    def gaps_of(levels):
+        return np.flatnonzero(levels.min(axis=0) > 1.0)
+
+    gaps = gaps_of(lvl)
+    steps = [s * MM for s in params["repair_steps_mm"]]
+    for _ in range(int(params["repair_max_iters"])):
+        if gaps.size == 0:
+            break
+        g = fine_pts[gaps]
+        order = np.argsort(lvl[:, gaps], axis=0)
+        best = None
+        owners = [(int(j), g[order[0] == j]) for j in np.unique(order[0])]
+        if ev.n > 1:
+            owners += [(int(j), g[order[1] == j]) for j in np.unique(order[1])]
+        for j, pts in owners:
+            com = pts.mean(axis=0)
+            v = com - ev.centers[j]
+            if np.linalg.norm(v) < 1e-12:
+                continue
+            v /= np.linalg.norm(v)
+            trials = [(ev.centers[j] + s * v, int(holes[j])) for s in steps]
+            dirs = problem.hole_dirs(ev.centers[j])
+            cur = ev.axes[j]
+            near = [int(h) for h in problem.candidates(int(j), ev.centers[j], cur, ev.centers, holes, 9) if h != holes[j]]
+            trials += [(ev.centers[j].copy(), h) for h in near if dirs[h] @ cur > np.cos(np.radians(5))]
+            for cj, hj in trials:
+                axis = problem.axis_of(cj, hj)
+                row = ellipsoid_level(fine_pts, cj[None], axis[None], a, c)[0]
+                new_lvl = lvl.copy()
+                new_lvl[j] = row
+                ngaps = gaps_of(new_lvl)
+                if ngaps.size >= gaps.size or (best is not None and ngaps.size >= best[0]):
+                    continue
+                count, r = ev.trial(int(j), cj, axis)
+                if ev.covered_target(count) < ev.n_target:
+                    continue
+                if problem.compatible(int(j), cj, hj, ev.centers, holes) is not None:
+                    continue
+                best = (ngaps.size, int(j), cj, hj, axis, count, r, new_lvl, ngaps)
+        if best is None:
+            break
+        _, j, cj, hj, axis, count, r, lvl, gaps = best
+        ev.commit(j, cj, axis, count, r)
+        holes[j] = hj
+        if history is not None:
+            history.append({"phase": "repair_gaps", "iceball": j, "gaps": int(gaps.size)})
+    return int(gaps.size)
