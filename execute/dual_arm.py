@@ -457,7 +457,6 @@ def reproduce_thesis_fixtures(out_dir, seed: int = 0, n_starts: int = 48, write_
     Writes ``fig_4_38_paths.png``, ``fig_4_40_forces.png``, ``fig_rotation_time_to_path.png``,
     ``fixtures_summary.json`` and (with execute.mcaplog) ``fixtures_rotation_on.mcap``.
     """
-    import json
     from pathlib import Path
 
     from execute import teleop as tp
@@ -478,10 +477,12 @@ def reproduce_thesis_fixtures(out_dir, seed: int = 0, n_starts: int = 48, write_
     if write_logs and tp.write_mcap(r_on.log_rows(), out / "fixtures_rotation_on.mcap",
                                     {"/fixture/A": FIXTURE_SCHEMA, "/fixture/B": FIXTURE_SCHEMA}):
         logs.append("fixtures_rotation_on.mcap")
-    summary = {"schema_version": 1, "target": "thesis-fixtures", "seed": seed,
-               "reach_time_s": {k: r.reach_time_s for k, r in runs.items()},
-               "every_rotation_satisfies_prop_4": ok,
-               "rotation_benefit": {k: v for k, v in stats.items() if not k.startswith("time_")},
-               "figures": files, "logs": logs}
-    (out / "fixtures_summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
-    return summary
+    from execute import teleop_report as rep
+
+    model = rep.FixturesSummaryFile(
+        generator=rep.stamp(), seed=seed, reach_time_s={k: r.reach_time_s for k, r in runs.items()},
+        every_rotation_satisfies_prop_4=ok,
+        rotation_benefit=rep.RotationBenefit(**{k: v for k, v in stats.items() if not k.startswith("time_")}),
+        figures=files, logs=logs)
+    (out / "fixtures_summary.json").write_text(rep.dump(model))
+    return model.model_dump(mode="json")

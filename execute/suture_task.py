@@ -417,15 +417,16 @@ SUTURE_BITE_SCHEMA = {"title": "isur.SutureBite", "type": "object",
 def write_suture_outputs(result: SutureResult, out_dir: Path | str) -> list[str]:
     """``suture_result.json`` and (with execute.mcaplog) ``suture.mcap`` with /suture/state,
     /suture/bite and, when teleoperated, /fixture/A and /fixture/B. Returns the file names."""
-    import json
-
     from execute import teleop as tp
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    doc = {"schema_version": 1, "summary": result.summary(), "bites": result.bites, "motions": result.motions,
-           "transitions": result.transitions, "robot_from_left_camera": ROBOT_FROM_LEFT_CAMERA.tolist()}
-    (out / "suture_result.json").write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n")
+    from execute import teleop_report as rep
+
+    model = rep.SutureExecutionFile(generator=rep.stamp(), summary=rep.SutureSummary(**result.summary()),
+                                    bites=result.bites, motions=result.motions, transitions=result.transitions,
+                                    robot_from_left_camera=ROBOT_FROM_LEFT_CAMERA.tolist())
+    (out / "suture_result.json").write_text(rep.dump(model))
     files = ["suture_result.json"]
     rows = [("/suture/state", int(round(t["t_s"] * 1e9)), {k: t[k] for k in ("source", "target", "event",
                                                                               "thread_tensioned")})

@@ -33,7 +33,6 @@ the requests, transfers and damping injection of (2.55)-(2.57) live here.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 from dataclasses import asdict, dataclass, field, replace
@@ -639,10 +638,14 @@ def reproduce_thesis_switch(out_dir: Path | str, seed: int = 0, params: SwitchPa
         "pd_abrupt_force_is_k_l": abs(summaries["pd"]["slave_force_at_switch_n"] - summaries["pd"]["k_times_offset_n"])
         < 1e-9 * max(1.0, summaries["pd"]["k_times_offset_n"]),
     }
-    summary = {"schema_version": 1, "target": "thesis-switch", "seed": seed,
-               "params": _jsonable(asdict(p)), "couplings": _jsonable(summaries), "checks": checks,
-               "figures": files, "logs": logs}
-    (out / "switch_summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    from execute import teleop_report as rep
+
+    model = rep.SwitchSummaryFile(
+        generator=rep.stamp(), seed=seed, params=_jsonable(asdict(p)),
+        couplings={c: rep.CouplingSummary(**_jsonable(v)) for c, v in summaries.items()},
+        checks=checks, figures=files, logs=logs)
+    (out / "switch_summary.json").write_text(rep.dump(model))
+    summary = model.model_dump(mode="json")
     report = [
         "# Switch to teleoperation: three couplings side by side (thesis ch. 4.3.3)",
         "",

@@ -74,3 +74,18 @@ def test_planning_refuses_a_start_in_collision():
                               (da.Pose((0.05, 0.05, 0.0)), da.Pose((-0.05, 0.05, 0.0))), [obstacle],
                               bounds_m=((-0.1, -0.1, -0.1), (0.1, 0.1, 0.1)))
     assert ei.value.exit_code == 3
+
+
+def test_reproduce_thesis_fixtures_writes_figures_and_a_valid_summary(tmp_path):
+    import json
+
+    import jsonschema
+
+    from execute import teleop_report as rep
+
+    s = da.reproduce_thesis_fixtures(tmp_path, n_starts=4)
+    assert s["every_rotation_satisfies_prop_4"]
+    for name in s["figures"] + ["fixtures_summary.json"]:
+        assert (tmp_path / name).stat().st_size > 0
+    doc = json.loads((tmp_path / "fixtures_summary.json").read_text())
+    jsonschema.validate(doc, json.loads((rep.SCHEMA_DIR / "teleop_fixtures.schema.json").read_text()))
