@@ -1,0 +1,143 @@
+"""Plan check on synthetic geometry: voxelisation, probes, metrics, files."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import trimesh
+
+from bioheat import check
+from bioheat.errors import BioheatInputError
+from bioheat.grid import Grid
+from bioheat.probes import Phase, ProbeGeometry, Protocol, probe_mask
+from bioheat.voxelize import capsule_mask, mesh_mask
+
+SHORT = Protocol((Phase("freeze", 120.0), Phase("thaw", 30.0), Phase("freeze", 60.0)))
+
+
+def region(mesh, name="tumor", role="target", category="tumor"):
+    return check.Region(name, role, category, np.asarray(mesh.vertices, float), np.asarray(mesh.faces))
+
+
+@pytest.mark.parametrize("shape", ["sphere", "cylinder", "box"])
+def test_voxelised_volume_matches_the_mesh(shape):
+    if shape == "sphere":
+        mesh = trimesh.creation.icosphere(4, radius=0.008)
+    elif shape == "cylinder":
+        mesh = trimesh.creation.cylinder(radius=0.004, height=0.02, sections=64)
+        mesh.apply_transform(trimesh.transformations.rotation_matrix(0.7, [1, 1, 0]))
+    else:
+        mesh = trimesh.creation.box([0.011, 0.007, 0.013])
+    mesh.apply_translation([0.001, -0.002, 0.0005])
+    # an off-centre box so that no voxel centre lies exactly on a face of the box
+    g = Grid.covering(mesh.bounds[0] - 0.002123, mesh.bounds[1] + 0.002, 2.5e-4)
+    mask = mesh_mask(mesh.vertices, mesh.faces, g)
+    assert mask.sum() * g.voxel_volume_m3 == pytest.approx(mesh.volume, rel=0.02)
+    # independent point-in-mesh test on a sample of voxel centres
+    rng = np.random.default_rng(0)
+    pts = g.centres_ras_m().reshape(-1, 3)
+    idx = rng.choice(len(pts), 3000, replace=False)
+    inside = mesh.contains(pts[idx])
+    assert np.mean(inside == mask.reshape(-1)[idx]) > 0.995
+
+
+def test_capsule_mask_radius():
+    g = Grid((41, 41, 41), 2.5e-4, (-0.005, -0.005, -0.005))
+    m = capsule_mask(g, [0, 0, -0.003], [0, 0, 0.003], 0.001)
+    expected = math.pi * 0.001**2 * 0.006 + 4 / 3 * math.pi * 0.001**3
+    assert m.sum() * g.voxel_volume_m3 == pytest.approx(expected, rel=0.05)
+
+
+def test_probe_outside_the_grid_is_an_input_error():
+    g = Grid((10, 10, 10), 1e-3)
+    with pytest.raises(BioheatInputError, match="inside the simulation grid"):
+        probe_mask(g, [ProbeGeometry((1.0, 1.0, 1.0), (0, 0, 1.0), 0.03, 1.5e-3)])
+
+
+def test_protocol_parse_and_validation():
+    p = Protocol.parse("freeze:10m,thaw:300s,freeze:600")
+    assert [ph.duration_s for ph in p.phases] == [600.0, 300.0, 600.0]
+    assert p == Protocol()
+    for bad in ("freeze", "melt:5m", "thaw:5m", "freeze:-1m"):
+        with pytest.raises(BioheatInputError):
+            Protocol.parse(bad)
+
+
+@pytest.fixture(scope="module")
+def two_probe_result():
+    tumour = region(trimesh.creation.icosphere(3, radius=0.006))
+    vessel = trimesh.creation.cylinder(radius=0.002, height=0.04, sections=32)
+    vessel.apply_translation([0.011, 0.0, 0.0])
+    probes = [ProbeGeometry((x, 0.0, 0.01), (0.0, 0.0, 1.0), 0.025, 1.5e-3) for x in (-0.003, 0.003)]
+    return check.check_geometry(tumour, [region(vessel, "vessel", "forbidden", "vessel")], probes,
+                                spacing_m=1e-3, margin_m=0.01, protocol=SHORT)
+
+
+def test_two_probes_cover_a_small_tumour(two_probe_result):
+    r = two_probe_result
+    m = r.metrics
+    assert m["tumor_fraction_lethal"] == 1.0
+    assert m["margin_mm"] is not None and m["margin_mm"] > 0
+    assert m["tumor_volume_ml"] == pytest.approx(4 / 3 * math.pi * 0.6**3, rel=0.1)
+    assert m["lethal_volume_ml"] > m["tumor_volume_ml"]
+    assert set(m["healthy_frozen_ml"]) == {"soft_tissue", "vessel", "total"}
+    assert m["healthy_frozen_ml"]["total"] == pytest.approx(
+        m["healthy_frozen_ml"]["soft_tissue"] + m["healthy_frozen_ml"]["vessel"])
+    assert r.temperature_min_c.min() == pytest.approx(-145.0)
+    assert len(r.record_times_s) == len(r.records[0])
+
+
+def test_margin_is_negative_when_a_probe_misses():
+    tumour = region(trimesh.creation.icosphere(3, radius=0.006))
+    probes = [ProbeGeometry((0.007, 0.0, 0.01), (0.0, 0.0, 1.0), 0.025, 1.5e-3)]
+    r = check.check_geometry(tumour, [], probes, spacing_m=1e-3, margin_m=0.01,
+                             protocol=Protocol((Phase("freeze", 60.0),)))
+    assert r.metrics["tumor_fraction_lethal"] < 1.0
+    assert r.metrics["margin_mm"] < 0
+
+
+def test_isotherm_surface_is_closed_and_outward(two_probe_result):
+    r = two_probe_result
+    v, f = check.isotherm_surface(r.grid, r.temperature_min_c, -20.0)
+    mesh = trimesh.Trimesh(v, f, process=True)
+    assert mesh.is_watertight
+    assert mesh.volume > 0
+    assert mesh.volume * 1e6 == pytest.approx(r.metrics["lethal_volume_ml"], rel=0.15)
+
+
+def test_outputs(two_probe_result, tmp_path):
+    import nibabel as nib
+
+    from bioheat.outputs import write_outputs
+    from bioheat.report import BioheatReport
+
+    r = two_probe_result
+    report = write_outputs(r, tmp_path, case_id="synthetic", n_probes=2)
+    assert report.passed
+    names = {p.name for p in tmp_path.iterdir()}
+    assert {"bioheat.json", "temperature_min_c.nii.gz", "isotherm_m40c.stl", "isotherm_m20c.stl", "isotherm_0c.stl",
+            "bioheat.png"} <= names
+    data = json.loads((tmp_path / "bioheat.json").read_text())
+    BioheatReport.model_validate(data)
+    img = nib.load(tmp_path / "temperature_min_c.nii.gz")
+    assert np.allclose(img.affine, r.grid.ras_mm_from_ijk)
+    assert np.allclose(img.get_fdata(), r.temperature_min_c, atol=1e-4)
+    # the coldest voxel's world position (affine) lies on a probe axis
+    ijk = np.unravel_index(np.argmin(img.get_fdata()), img.shape)
+    ras_mm = img.affine @ [*ijk, 1]
+    assert min(abs(ras_mm[0] - 3.0), abs(ras_mm[0] + 3.0)) <= 1.0 and abs(ras_mm[1]) <= 1.0
+    stl = trimesh.load(tmp_path / "isotherm_m20c.stl")
+    assert stl.bounds[0][2] > -60 and stl.bounds[1][2] < 60  # mm, around the probes
+
+
+def test_deterministic(two_probe_result):
+    tumour = region(trimesh.creation.icosphere(3, radius=0.006))
+    vessel = trimesh.creation.cylinder(radius=0.002, height=0.04, sections=32)
+    vessel.apply_translation([0.011, 0.0, 0.0])
+    probes = [ProbeGeometry((x, 0.0, 0.01), (0.0, 0.0, 1.0), 0.025, 1.5e-3) for x in (-0.003, 0.003)]
+    again = check.check_geometry(tumour, [region(vessel, "vessel", "forbidden", "vessel")], probes,
+                                 spacing_m=1e-3, margin_m=0.01, protocol=SHORT)
+    assert np.array_equal(again.temperature_min_c, two_probe_result.temperature_min_c)
