@@ -12,7 +12,7 @@ from cryoplan.case import load_case
 from cryoplan.planner import build_problem, resolve_params
 from cryoplan.problem import Evaluator
 from cryoplan import thesis
-from synthetic import write_case
+from tests.cryoplan.synthetic import write_case
 
 
 @pytest.fixture(scope="module")
