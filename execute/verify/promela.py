@@ -575,7 +575,7 @@ def translate(chart, source: str | Path = "<statechart>", *, external_events: li
     pop = ["cur = iqb[0];"] + [f"iqb[{k}] = iqb[{k + 1}];" for k in range(INTERNAL_QUEUE_LEN - 1)] + ["iqn--;"]
     lines += [
         "inline macro_step() {",
-        "  fired = 0; pcfg = cfg; ev = 0;",
+        "  fired = 0; pcfg = cfg; ev = 0; fin = 0;",
         f"  CHECK(nrun < {MAX_MACRO_STEPS_PER_EVENT}); if :: nrun < 255 -> nrun++ :: else -> skip fi; /* eventless livelock */",
         "  if",
         *["  " + ln for ln in body_eventless],
@@ -601,7 +601,7 @@ def translate(chart, source: str | Path = "<statechart>", *, external_events: li
     if script is not None:
         lines.append(f"byte k; byte sx[{max(1, len(script))}];")
         for i in inputs:
-            lines.append(f"bool si_{_ident(i)}[{max(1, len(script))}];")
+            lines.append(f"byte si_{_ident(i)}[{max(1, len(script))}]; /* 0, 1, 2: keep */")
     lines += [
         "active proctype supervisor() {",
         "  byte cur; bool fired;",
@@ -613,14 +613,14 @@ def translate(chart, source: str | Path = "<statechart>", *, external_events: li
                 raise ChartError(f"{src}: script event {e!r} is not an event of the chart")
             lines.append(f"    sx[{n}] = {eid[e] if e is not None else 0};")
             for i in inputs:
-                lines.append(f"    si_{_ident(i)}[{n}] = {1 if vals.get(i, False) else 0};")
+                lines.append(f"    si_{_ident(i)}[{n}] = {2 if i not in vals else int(bool(vals[i]))};")
     lines += ["    " + ln for ln in init_lines]
     lines += [
         "    pcfg = cfg;",
         f'    printf("@INIT %d %d | {flag_fmt} | {input_fmt}\\n", cfg, fin{flag_args}{input_args})',
         "  };",
         "  do",
-        "  :: cfg == 0 -> break",
+        "  :: (cfg == 0 && iqn == 0 && xq == 0) -> break",
     ]
     if script is None:
         choose_inputs = " ".join(f"if :: i_{_ident(i)} = false :: i_{_ident(i)} = true fi;" for i in inputs)
@@ -634,14 +634,14 @@ def translate(chart, source: str | Path = "<statechart>", *, external_events: li
             f'       printf("@ENV %d | {input_fmt}\\n", xq{input_args}) }}',
         ]
     else:
-        set_inputs = " ".join(f"i_{_ident(i)} = si_{_ident(i)}[k];" for i in inputs)
+        set_inputs = " ".join(f"if :: si_{_ident(i)}[k] < 2 -> i_{_ident(i)} = si_{_ident(i)}[k] :: else -> skip fi;" for i in inputs)
         lines += [
             f"  :: d_step {{ (cfg != 0 && STABLE && k < {len(script)}) -> ev = 0; pcfg = cfg; nrun = 0; {set_inputs} xq = sx[k]; k++;",
             f'       printf("@ENV %d | {input_fmt}\\n", xq{input_args}) }}',
             f"  :: (cfg != 0 && STABLE && k >= {len(script)}) -> break",
         ]
     lines += [
-        "  :: d_step { (cfg != 0 && !STABLE) -> macro_step() }",
+        "  :: d_step { (cfg != 0 && !STABLE) || (cfg == 0 && (iqn > 0 || xq != 0)) -> macro_step() } /* sismic consumes pending events after the end */",
         "  od",
         "}",
         "",

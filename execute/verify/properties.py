@@ -50,7 +50,7 @@ class Roles:
     approach_done: tuple[str, ...] = ()  # states a completed approach leads to
     approach_ok_flag: str | None = None  # flag that must hold when the approach completes (path collision-free)
     inserting: tuple[str, ...] = ()  # needle in tissue (penetration)
-    recovery_events: tuple[str, ...] = ()  # events that leave a stopped state back into the task
+    recovery_events: tuple[str, ...] = ()  # the surgeon's events that validate a return into the task
     validation_flag: str | None = None  # flag that must hold at recovery (surgeon's validation)
     pulling: tuple[str, ...] = ()  # suturing: pulling the thread
     tension_flag: str | None = None  # suturing: thread arm in tension
@@ -128,12 +128,15 @@ def checks_for(model: Model, roles: Roles, *, reachability: bool = True) -> list
             "(the LTL strengthening of AG(auto -> EF teleop), see module docstring).",
             "thesis 3.4 (the surgeon can take control by switching to teleoperated mode); issue 9"))
     if r.stopped and r.autonomous and r.recovery_events:
+        # validated: a recovery event consumed outside the task (with the validation flag, if any)
         rec = " || ".join(model.event_macro(e) for e in r.recovery_events)
+        validated = f"(!{model.any_state(r.autonomous, was=True)} && ({rec}) && {_flag(model, r.validation_flag)})"
         out.append(_ltl(
             "recovery_only_after_validation",
-            f"[] (({model.any_state(r.stopped, was=True)} && {model.any_state(r.autonomous)}) -> "
-            f"(({rec}) && {_flag(model, r.validation_flag)}))",
-            "The task resumes from a stopped state only through the recovery event, with the surgeon's validation.",
+            f"[] ({model.any_state(r.stopped)} -> (!{model.any_state(r.autonomous)} W {validated}))",
+            "After an exception stop the autonomous task is not re-entered until the surgeon has validated "
+            f"the recovery ({', '.join(r.recovery_events)}"
+            + (f" with {r.validation_flag}" if r.validation_flag else "") + ").",
             "thesis 3.4 (e_taskRecovered after validation of the surgeons); issue 9"))
     if r.pulling and (r.tension_flag or r.tension_states):
         tension = _flag(model, r.tension_flag) if r.tension_flag else model.any_state(r.tension_states)
@@ -167,7 +170,8 @@ ROLES: dict[str, Roles] = {
         approach=("approach",),
         approach_done=("contact",),
         inserting=("penetrate",),
-        recovery_events=("task_recovered",),  # the surgeon's validation after an exception (chart description)
+        # the surgeon's validation after an exception, or the surgeon handing control back after teleoperation
+        recovery_events=("task_recovered", "resume_autonomous"),
     ),
     "suture": Roles(
         moving=("approach_over_wound", "reach_stitch", "rotate_to_bite", "apply_stitch", "hook_thread", "pull_thread"),
@@ -176,7 +180,7 @@ ROLES: dict[str, Roles] = {
         autonomous=("suturing",),
         exceptions=("force_limit", "tension_lost", "plan_failed"),
         switch_to_teleop="switch_to_teleop",
-        recovery_events=("task_recovered",),
+        recovery_events=("task_recovered", "resume_autonomous"),
         pulling=("pull_thread",),
         tension_flag="thread_tensioned",
     ),

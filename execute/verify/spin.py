@@ -243,8 +243,12 @@ def simulate(model: Model, *, workdir: Path | None = None) -> list[dict]:
         pml = tmp / "model.pml"
         pml.write_text(model.promela)
         proc = _run([_tool("spin"), "-DCHECKS", "-T", "-B", "-u100000", pml.name], tmp)
-        if proc.returncode != 0 or "assertion violated" in proc.stdout or "Error" in proc.stdout:
+        steps = parse_trace(model, proc.stdout)
+        if "assertion violated" in proc.stdout:
+            # the run reached one of the model's checks (sismic would raise there)
+            return steps + [{"step": "error", "error": next(ln.strip() for ln in proc.stdout.splitlines() if "assertion violated" in ln)}]
+        if proc.returncode != 0 or "Error" in proc.stdout:
             raise ToolError(f"spin simulation failed: {' '.join((proc.stdout + proc.stderr).split())[-400:]}")
-        return parse_trace(model, proc.stdout)
+        return steps
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -19,10 +19,7 @@ DATA = Path(__file__).parent / "data"
 # Violations found in the executed charts and reported to their owners; the test fails
 # when one is fixed (then remove it here) or when a new one appears.
 KNOWN_VIOLATIONS: dict[str, set[str]] = {
-    # exception/teleop while pulling, then task_recovered/resume_autonomous re-enters pull_thread
-    # through suturing_history without the thread_tensioned guard (the chart's description says
-    # pull_thread is only entered through a guarded transition)
-    "suture": {"thread_tension_before_pull"},
+    # (none: suture's thread_tension_before_pull, found here, was fixed in b7f3ca2)
 }
 
 
@@ -118,3 +115,18 @@ def test_refuses_non_empty_output_dir(tmp_path, capsys):
 
 def test_published_report_schema_is_current():
     assert DOCS_SCHEMA.read_text() == render_schema(), "docs/schemas/verify_report.schema.json is stale: run python -m execute.verify.report"
+
+
+def test_finds_the_slack_pull_of_the_first_suture_chart(tmp_path):
+    """Regression of a real finding: the first suture chart re-entered pull_thread through its
+    shallow history after a recovery, without the thread_tensioned guard."""
+    out = tmp_path / "out"
+    code = _main(["verify", "supervisor", "suture", "--statechart", str(DATA / "suture_fcae549.yaml"), "--out", str(out),
+                  "--no-reachability"])
+    assert code == 4
+    [chart] = json.loads((out / "report.json").read_text())["charts"]
+    bad = {p["name"]: p for p in chart["properties"] if not p["holds"]}
+    assert set(bad) == {"thread_tension_before_pull"}
+    last = [s for s in bad["thread_tension_before_pull"]["counterexample"] if s["step"] == "macro"][-1]
+    assert last["transition"].endswith("-> suturing_history") and last["state"] == "pull_thread"
+    assert last["inputs"]["thread_tensioned"] is False
