@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -45,8 +46,7 @@ class AdmittanceParams:
     stiffness_c_n_per_m: tuple[float, ...] = (10.0, 10.0, 10.0)
 
 
-@dataclass(frozen=True)
-class AdmittanceState:
+class AdmittanceState(NamedTuple):
     """Error-coordinate state ``e = x_ref - x_d`` and its rate, (n,) tuples of floats."""
 
     e_m: tuple[float, ...]
@@ -57,8 +57,7 @@ class AdmittanceState:
         return cls((0.0,) * n, (0.0,) * n)
 
 
-@dataclass(frozen=True)
-class StepInfo:
+class StepInfo(NamedTuple):
     w_n: tuple[float, ...]  # the variable input actually implemented
     applied: bool  # False when the tank could not pay (constant behaviour)
     dissipated_j: float
@@ -85,32 +84,28 @@ def admittance_step(
     h = dt_s
     lam, d, kc = params.inertia_kg, params.damping_n_s_per_m, params.stiffness_c_n_per_m
     e0, v0 = state.e_m, state.v_m_per_s
-    f = f_ext_n.tolist() if isinstance(f_ext_n, np.ndarray) else list(f_ext_n)
-    kv = stiffness_v_n_per_m.tolist() if isinstance(stiffness_v_n_per_m, np.ndarray) else list(stiffness_v_n_per_m)
+    f = f_ext_n.tolist() if isinstance(f_ext_n, np.ndarray) else f_ext_n
+    kv = stiffness_v_n_per_m.tolist() if isinstance(stiffness_v_n_per_m, np.ndarray) else stiffness_v_n_per_m
     n = len(e0)
-
-    def solve(use_kv: bool):
-        vm, em = [0.0] * n, [0.0] * n
-        for i in range(n):
-            kt = kc[i] + (kv[i] if use_kv else 0.0)
-            vm[i] = (2.0 * lam[i] * v0[i] + h * (f[i] - kt * e0[i])) / (2.0 * lam[i] + h * d[i] + 0.5 * h * h * kt)
-            em[i] = e0[i] + 0.5 * h * vm[i]
-        return vm, em
-
-    vm, em = solve(True)
-    w = [-kv[i] * em[i] for i in range(n)]
-    paid = h * sum(w[i] * vm[i] for i in range(n))
+    hh = 0.5 * h * h
+    # trapezoidal step with K_c + K_v: mid-step velocity in closed form, per axis
+    vm = [
+        (2.0 * lam[i] * v0[i] + h * (f[i] - (kc[i] + kv[i]) * e0[i])) / (2.0 * lam[i] + h * d[i] + hh * (kc[i] + kv[i]))
+        for i in range(n)
+    ]
+    w = [-kv[i] * (e0[i] + 0.5 * h * vm[i]) for i in range(n)]
+    paid = h * sum([w[i] * vm[i] for i in range(n)])
     applied = True
-    if not tank_can_pay(tank, tank_params, paid):
-        vm, em = solve(False)
+    if not tank_can_pay(tank, tank_params, paid):  # constant behaviour: K_c only, w = 0
+        vm = [(2.0 * lam[i] * v0[i] + h * (f[i] - kc[i] * e0[i])) / (2.0 * lam[i] + h * d[i] + hh * kc[i]) for i in range(n)]
         w = [0.0] * n
         paid = 0.0
         applied = False
-    dissipated = h * sum(d[i] * vm[i] * vm[i] for i in range(n))
-    supplied = h * sum(f[i] * vm[i] for i in range(n))
-    new = AdmittanceState(tuple(e0[i] + h * vm[i] for i in range(n)), tuple(2.0 * vm[i] - v0[i] for i in range(n)))
+    dissipated = h * sum([d[i] * vm[i] * vm[i] for i in range(n)])
+    supplied = h * sum([f[i] * vm[i] for i in range(n)])
+    new = AdmittanceState(tuple([e0[i] + h * vm[i] for i in range(n)]), tuple([2.0 * vm[i] - v0[i] for i in range(n)]))
     new_tank = tank_step(tank, tank_params, dissipated, paid) if tank_params.enabled else tank
-    return new, new_tank, StepInfo(w_n=tuple(w), applied=applied, dissipated_j=dissipated, paid_j=paid, supplied_j=supplied)
+    return new, new_tank, StepInfo(tuple(w), applied, dissipated, paid, supplied)
 
 
 def storage_j(

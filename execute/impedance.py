@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -40,8 +41,7 @@ class ImpedanceParams:
     stiffness_c_n_per_m: tuple[float, ...] = (1800.0, 1800.0, 1800.0)
 
 
-@dataclass(frozen=True)
-class ImpedanceMemory:
+class ImpedanceMemory(NamedTuple):
     """What the controller held during the last period (for the late settlement)."""
 
     e_m: np.ndarray | None = None
@@ -49,57 +49,57 @@ class ImpedanceMemory:
     wx_t_n: np.ndarray | None = None  # (w x_t)[k]
 
 
-@dataclass(frozen=True)
-class ImpedanceInfo:
+class ImpedanceInfo(NamedTuple):
     wx_t_n: np.ndarray  # w * x_t, the tank-implemented force
     applied: bool
     dissipated_j: float  # settled for the previous period
     paid_j: float  # settled for the previous period
 
 
-def settle(mem: ImpedanceMemory, e_now: np.ndarray, kc: np.ndarray) -> tuple[float, float]:
+def settle(mem: ImpedanceMemory, e_now, kc) -> tuple[float, float]:
     """Energy (dissipated_j, paid_j) of the period that just ended."""
     if mem.e_m is None:
         return 0.0, 0.0
-    de = e_now - mem.e_m
-    dissipated = float(mem.damping_force_n @ de) - 0.5 * float(de @ (kc * de))
-    paid = float(mem.wx_t_n @ de)
+    de = [e_now[i] - mem.e_m[i] for i in range(len(e_now))]
+    dissipated = sum(mem.damping_force_n[i] * de[i] - 0.5 * kc[i] * de[i] * de[i] for i in range(len(de)))
+    paid = sum(mem.wx_t_n[i] * de[i] for i in range(len(de)))
     return dissipated, paid
 
 
 def impedance_wrench(
-    e_m: np.ndarray,
-    de_m_per_s: np.ndarray,
-    xdd_d_m_per_s2: np.ndarray,
+    e_m,
+    de_m_per_s,
+    xdd_d_m_per_s2,
     inertia: np.ndarray | None,
     tank: TankState,
     mem: ImpedanceMemory,
     params: ImpedanceParams,
     tank_params: TankParams,
-    stiffness_v_n_per_m: np.ndarray,
+    stiffness_v_n_per_m,
     dt_s: float,
 ) -> tuple[np.ndarray, TankState, ImpedanceMemory, ImpedanceInfo]:
     """Task-space force (2.44)-(2.45) for the coming period, the tank after settling
     the last one, and the memory to pass to the next call.
 
-    ``inertia`` is Lambda(x) (n, n), or None to skip the ``Lambda xdd_d`` feed-forward.
+    Vectors are (n,) sequences; ``inertia`` is Lambda(x) (n, n), or None to skip the
+    ``Lambda xdd_d`` feed-forward. Per-axis float arithmetic (diagonal gains).
     """
-    e = np.asarray(e_m, dtype=float)
-    de = np.asarray(de_m_per_s, dtype=float)
-    kv = np.asarray(stiffness_v_n_per_m, dtype=float)
-    d = np.asarray(params.damping_n_s_per_m)
-    kc = np.asarray(params.stiffness_c_n_per_m)
+    e = e_m.tolist() if isinstance(e_m, np.ndarray) else list(e_m)
+    de = de_m_per_s.tolist() if isinstance(de_m_per_s, np.ndarray) else list(de_m_per_s)
+    kv = stiffness_v_n_per_m.tolist() if isinstance(stiffness_v_n_per_m, np.ndarray) else list(stiffness_v_n_per_m)
+    d, kc = params.damping_n_s_per_m, params.stiffness_c_n_per_m
+    n = len(e)
     dissipated, paid = settle(mem, e, kc)
     if tank_params.enabled:
         tank = tank_step(tank, tank_params, dissipated, paid)
-    wxt = -kv * e
+    wxt = [-kv[i] * e[i] for i in range(n)]
     applied = True
-    if not tank_can_pay(tank, tank_params, 2.0 * dt_s * float(wxt @ de)):
-        wxt = np.zeros_like(e)
+    if not tank_can_pay(tank, tank_params, 2.0 * dt_s * sum(wxt[i] * de[i] for i in range(n))):
+        wxt = [0.0] * n
         applied = False
-    fd = d * de
-    f = -fd - kc * e + wxt
+    fd = [d[i] * de[i] for i in range(n)]
+    f = np.array([-fd[i] - kc[i] * e[i] + wxt[i] for i in range(n)])
     if inertia is not None:
         f = f + inertia @ np.asarray(xdd_d_m_per_s2, dtype=float)
     new_mem = ImpedanceMemory(e_m=e, damping_force_n=fd, wx_t_n=wxt)
-    return f, tank, new_mem, ImpedanceInfo(wx_t_n=wxt, applied=applied, dissipated_j=dissipated, paid_j=paid)
+    return f, tank, new_mem, ImpedanceInfo(wx_t_n=np.array(wxt), applied=applied, dissipated_j=dissipated, paid_j=paid)

@@ -401,8 +401,8 @@ class AdmittanceLoop:
             en = site.entry_true_m
             dx, dy, dz = tip[0] - en[0], tip[1] - en[1], tip[2] - en[2]
             depth = dx * ux + dy * uy + dz * uz
-            lat = np.array([dx - depth * ux, dy - depth * uy, dz - depth * uz])
-            if float(lat @ lat) > TISSUE_ZONE_M**2 and self.tstate.n_punctured == 0:
+            lx, ly, lz = dx - depth * ux, dy - depth * uy, dz - depth * uz
+            if lx * lx + ly * ly + lz * lz > TISSUE_ZONE_M**2 and self.tstate.n_punctured == 0:
                 depth = -1.0  # not on the needle's line: no tissue in front of the tip
             speed = (depth - self._prev_depth) / dt if self._prev_depth is not None else 0.0
             self._prev_depth = depth
@@ -410,7 +410,8 @@ class AdmittanceLoop:
             fa, self.tstate = tis.axial_force(site.stack, self.tstate, depth, speed)
             if self.tstate.n_punctured != n_before:
                 self.punctures.append({"t_s": round(t, 4), "needle": site.task.index, "layer": site.stack.layers[n_before].name, "depth_m": round(depth, 5)})
-            fl = tis.lateral_force(site.stack, self.tstate, depth, lat).tolist() if self.tstate.n_punctured else (0.0, 0.0, 0.0)
+            kl = tis.lateral_stiffness(site.stack, self.tstate, depth) if self.tstate.n_punctured else 0.0
+            fl = (-kl * lx, -kl * ly, -kl * lz)
             if sc.force_spike_n and self.spike_until < 0 and state == "penetrate" and depth >= sc.force_spike_at_depth_m:
                 self.spike_until = t + sc.force_spike_s
             if self.spike_until > t:
@@ -486,6 +487,8 @@ class AdmittanceLoop:
             m.write("/controller/tank", t_ns, {"energy_j": self.tank.energy_j, "sigma": self.tank.sigma, "w": list(info.w_n), "applied": info.applied, "k_v_n_per_m": kv})
             m.write("/controller/setpoint", t_ns, {"x_d_m": x_d.tolist(), "x_ref_m": x_ref.tolist(), "x_m": tip.tolist()})
             m.write("/sensor/wrench", t_ns, {"force_n": list(self.f_sensor), "torque_nm": [0.0, 0.0, 0.0], "valid": t - self.last_sensor_t < self.mon.dropout_timeout_s})
+            if self.k % (LOG_EVERY * 4) != 0:
+                return
             q = quat_from_dir(self.u_d)
             m.write("/tool/pose", t_ns, {"timestamp": stamp(t_ns), "frame_id": "robot_base", "pose": {"position": dict(zip("xyz", tip.tolist())), "orientation": {"w": q[0], "x": q[1], "y": q[2], "z": q[3]}}})
             if self.k % (LOG_EVERY * 10) == 0:
@@ -578,62 +581,76 @@ def run_impedance(
     run = ImpedanceRun(tank_min=tank.energy_j)
     tip_site = d.site("tip")
     tip_id = tip_site.id
-    jp = np.zeros((3, m.nv))
-    jr = np.zeros((3, m.nv))
-    z_d = np.asarray(axis, float)
+    jac = np.zeros((6, m.nv))
+    jp, jr = jac[:3], jac[3:]  # views: one mj_jacSite fills both
+    zx, zy, zz = (float(v) for v in axis)
+    ax_list = [zx, zy, zz]
     tstate = tis.TissueState()
-    f_tissue = np.zeros(3)
+    f_tissue = [0.0, 0.0, 0.0]
     prev_depth = None
     minv_j = np.zeros((3, m.nv))
+    kv_of_step = [k_v_of_t(k * dt) for k in range(traj.n)]
+    ks, ds = rot_stiffness_nm_per_rad, rot_damping_nm_s_per_rad
+    en = [float(v) for v in entry_m]
+    wrench = np.zeros(6)
+    pos, vel, acc = traj.pos_m, traj.vel_m_per_s, traj.acc_m_per_s2
+    accel_any = np.abs(acc).sum(axis=1) > 0
     for k in range(traj.n):
         t = d.time
-        x_d = traj.pos_m[k]
-        v_d = traj.vel_m_per_s[k]
-        a_d = traj.acc_m_per_s2[k]
         mujoco.mj_jacSite(m, d, jp, jr, tip_id)
-        x = tip_site.xpos.copy()
-        v = jp @ d.qvel
-        w = jr @ d.qvel
-        e = x - x_d
-        de = v - v_d
-        kv = k_v_of_t(t)
+        tw = (jac @ d.qvel).tolist()
+        x = tip_site.xpos.tolist()
+        xd = pos[k].tolist()
+        vd = vel[k].tolist()
+        e = [x[0] - xd[0], x[1] - xd[1], x[2] - xd[2]]
+        de = [tw[0] - vd[0], tw[1] - vd[1], tw[2] - vd[2]]
+        kv = kv_of_step[k]
         lam = None
-        if a_d.any():
+        if accel_any[k]:
             mujoco.mj_solveM(m, d, minv_j, jp)  # rows: (M^-1 J^T)^T
             lam = np.linalg.inv(jp @ minv_j.T)  # Lambda(x) (2.12), translational block
-        f_c, tank, mem, info = impedance_wrench(e, de, a_d, lam, tank, mem, params, tank_params, (kv, kv, kv), dt)
-        run.supplied_j += float(f_tissue @ (v * dt))
-        zc = tip_site.xmat.reshape(3, 3)[:, 2]
-        m_rot = rot_stiffness_nm_per_rad * np.cross(zc, z_d) - rot_damping_nm_s_per_rad * w
-        d.ctrl[:] = jp.T @ f_c + jr.T @ m_rot + d.qfrc_bias
+        f_c, tank, mem, info = impedance_wrench(e, de, acc[k], lam, tank, mem, params, tank_params, (kv, kv, kv), dt)
+        run.supplied_j += dt * (f_tissue[0] * tw[0] + f_tissue[1] * tw[1] + f_tissue[2] * tw[2])
+        xm = tip_site.xmat  # row-major 3x3: the tool z axis is column 2
+        cx, cy, cz = float(xm[2]), float(xm[5]), float(xm[8])
+        wrench[:3] = f_c
+        wrench[3] = ks * (cy * zz - cz * zy) - ds * tw[3]
+        wrench[4] = ks * (cz * zx - cx * zz) - ds * tw[4]
+        wrench[5] = ks * (cx * zy - cy * zx) - ds * tw[5]
+        d.ctrl[:] = jac.T @ wrench + d.qfrc_bias
         physics.step()
         # tissue along the insertion axis
-        tip = tip_site.xpos
-        dl = tip - entry_m
-        depth = float(dl @ axis)
+        tip = tip_site.xpos.tolist()
+        dl = [tip[0] - en[0], tip[1] - en[1], tip[2] - en[2]]
+        depth = dl[0] * zx + dl[1] * zy + dl[2] * zz
         speed = (depth - prev_depth) / dt if prev_depth is not None else 0.0
         prev_depth = depth
         n_before = tstate.n_punctured
         fa, tstate = tis.axial_force(stack, tstate, depth, speed)
         if tstate.n_punctured != n_before:
             run.punctures.append({"t_s": round(t, 4), "layer": stack.layers[n_before].name, "depth_m": round(depth, 5)})
-        f_tissue = fa * axis + tis.lateral_force(stack, tstate, depth, dl - depth * axis)
+        if tstate.n_punctured:
+            fl = tis.lateral_force(stack, tstate, depth, np.array([dl[i] - depth * ax_list[i] for i in range(3)])).tolist()
+        else:
+            fl = (0.0, 0.0, 0.0)
+        f_tissue = [fa * zx + fl[0], fa * zy + fl[1], fa * zz + fl[2]]
         physics.apply_force_at_site("needle", "tip", f_tissue)
         if tank.energy_j < run.tank_min:
             run.tank_min = tank.energy_j
         if k % LOG_EVERY == 0:
+            nz = noise[k % len(noise)]
+            f_meas = [f_tissue[0] + nz[0], f_tissue[1] + nz[1], f_tissue[2] + nz[2]]
             run.t.append(t)
             run.x.append(x)
-            run.x_d.append(x_d.copy())
+            run.x_d.append(xd)
             run.k_d.append(params.stiffness_c_n_per_m[0] + kv)
             run.energy.append(tank.energy_j)
-            f_meas = f_tissue + noise[k % len(noise)]
             run.f.append(f_meas)
             run.applied.append(info.applied)
             if mlog is not None:
                 t_ns = physics.time_ns
                 mlog.write("/controller/tank", t_ns, {"energy_j": tank.energy_j, "sigma": tank.sigma, "w": info.wx_t_n.tolist(), "applied": info.applied, "k_v_n_per_m": kv})
-                mlog.write("/controller/setpoint", t_ns, {"x_d_m": x_d.tolist(), "x_ref_m": x_d.tolist(), "x_m": x.tolist()})
-                mlog.write("/sensor/wrench", t_ns, {"force_n": f_meas.tolist(), "torque_nm": [0.0, 0.0, 0.0], "valid": True})
+                mlog.write("/controller/setpoint", t_ns, {"x_d_m": xd, "x_ref_m": xd, "x_m": x})
+                mlog.write("/sensor/wrench", t_ns, {"force_n": f_meas, "torque_nm": [0.0, 0.0, 0.0], "valid": True})
         run.k_steps = k + 1
     return run

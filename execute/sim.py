@@ -8,11 +8,19 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 log = logging.getLogger(__name__)
+
+
+def _mj_step(model, data) -> None:
+    import mujoco
+
+    global _mj_step
+    _mj_step = mujoco.mj_step  # bind once: the module stays importable without MuJoCo loaded
+    mujoco.mj_step(model, data)
 
 
 @dataclass
@@ -20,6 +28,7 @@ class Physics:
     model: object
     data: object
     substeps: int
+    _views: dict = field(default_factory=dict, repr=False)
 
     @classmethod
     def from_xml(cls, xml: str, control_dt_s: float) -> "Physics":
@@ -41,10 +50,11 @@ class Physics:
 
     def step(self) -> None:
         """Advance one control period (``substeps`` physics steps)."""
-        import mujoco
-
+        if self.substeps == 1:
+            _mj_step(self.model, self.data)
+            return
         for _ in range(self.substeps):
-            mujoco.mj_step(self.model, self.data)
+            _mj_step(self.model, self.data)
 
     def forward(self) -> None:
         import mujoco
@@ -75,8 +85,13 @@ class Physics:
 
     def apply_force_at_site(self, body: str, site: str, force_n: np.ndarray) -> None:
         """Set the external force on ``body`` acting at ``site``'s position (replaces the last one)."""
-        b = self.data.body(body)
-        p = (self.data.site(site).xpos - b.xipos).tolist()
-        f = force_n.tolist() if hasattr(force_n, "tolist") else list(force_n)
+        key = (body, site)
+        views = self._views.get(key)
+        if views is None:
+            views = self._views[key] = (self.data.body(body), self.data.site(site))
+        b, st = views
+        sp, bp = st.xpos.tolist(), b.xipos.tolist()
+        p = (sp[0] - bp[0], sp[1] - bp[1], sp[2] - bp[2])
+        f = force_n.tolist() if hasattr(force_n, "tolist") else force_n
         # xfrc_applied acts at the body's centre of mass: add the moment of the offset.
         b.xfrc_applied[:] = (f[0], f[1], f[2], p[1] * f[2] - p[2] * f[1], p[2] * f[0] - p[0] * f[2], p[0] * f[1] - p[1] * f[0])

@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
+from typing import NamedTuple
 
 log = logging.getLogger(__name__)
 
@@ -39,8 +40,9 @@ class TankParams:
             raise ValueError(f"tank needs 0 < epsilon < initial and epsilon < upper, got {self}")
 
 
-@dataclass(frozen=True)
-class TankState:
+class TankState(NamedTuple):
+    """Immutable tank state (a NamedTuple: created at every control period, so cheap to build)."""
+
     energy_j: float
     sigma: int = 1
     # Bookkeeping for the energy balance: totals since the start.
@@ -94,4 +96,4 @@ def transfer(src: TankState, dst: TankState, amount_j: float, src_params: TankPa
     ``src`` to epsilon or below. Returns the new pair; for tank-to-tank exchange (teleop)."""
     room = max(src.energy_j - src_params.epsilon_j, 0.0)
     amount = min(max(amount_j, 0.0), room * (1.0 - 1e-12))
-    return replace(src, energy_j=src.energy_j - amount), replace(dst, energy_j=dst.energy_j + amount)
+    return src._replace(energy_j=src.energy_j - amount), dst._replace(energy_j=dst.energy_j + amount)

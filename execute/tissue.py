@@ -116,13 +116,19 @@ def axial_force(stack: TissueStack, state: TissueState, depth_m: float, speed_m_
     return float(f), state
 
 
-def lateral_force(stack: TissueStack, state: TissueState, depth_m: float, lateral_m: np.ndarray) -> np.ndarray:
-    """Force on the needle holding it on its track, for a lateral offset (2,) or (3,)."""
+def lateral_stiffness(stack: TissueStack, state: TissueState, depth_m: float) -> float:
+    """Stiffness (N/m) holding the needle on its track: each ruptured layer adds its
+    ``lateral_n_per_m`` per centimetre of shaft inside it."""
     if state.n_punctured == 0 or depth_m <= 0:
-        return np.zeros_like(lateral_m)
+        return 0.0
     tops = stack.tops_m
     k = 0.0
     for i in range(state.n_punctured):
         lay = stack.layers[i]
         k += lay.lateral_n_per_m * max(min(depth_m, tops[i] + lay.thickness_m) - tops[i], 0.0) / 0.01
-    return -k * lateral_m
+    return k
+
+
+def lateral_force(stack: TissueStack, state: TissueState, depth_m: float, lateral_m: np.ndarray) -> np.ndarray:
+    """Force on the needle holding it on its track, for a lateral offset (2,) or (3,)."""
+    return -lateral_stiffness(stack, state, depth_m) * np.asarray(lateral_m, float)

@@ -1,0 +1,98 @@
+"""Simulation speed of ``isur execute`` at 1 kHz control with MCAP logging, as real-time factors
+and as ratios against a bare ``mj_step`` loop on the same model, measured in this process.
+
+    .venv/bin/python benchmarks/bench_execute.py [--repeat 3]
+
+Rows: the I-SUR admittance loop (thesis-admittance: supervisor, trajectory, admittance with tank,
+tissue, monitors, 100 Hz MCAP logging) and the 7-DOF WAM impedance loop (thesis-impedance,
+Jacobians, Lambda(x) feed-forward, 100 Hz MCAP logging). Target: at least 30x real time
+(REFERENCES.md: a bare Python impedance loop ran at about 36x here, bare mj_step about 63x).
+The load average is printed: other processes on the cores slow every row alike, which is
+why the ratio to the bare loop is the figure to compare across runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def bare_rtf(xml: str, sim_s: float) -> float:
+    import mujoco
+
+    m = mujoco.MjModel.from_xml_string(xml)
+    d = mujoco.MjData(m)
+    n = int(sim_s / m.opt.timestep)
+    t0, c0 = time.perf_counter(), time.process_time()
+    for _ in range(n):
+        mujoco.mj_step(m, d)
+    return sim_s / (time.perf_counter() - t0), sim_s / (time.process_time() - c0)
+
+
+def admittance_rtf() -> tuple[float, float]:
+    from execute.loop import register_channels
+    from execute.mcaplog import McapLog
+    from execute.reproduce import run_thesis_admittance
+
+    with tempfile.TemporaryDirectory() as tmp:
+        mlog = McapLog.open(Path(tmp) / "run.mcap")
+        register_channels(mlog)
+        t0, c0 = time.perf_counter(), time.process_time()
+        loop = run_thesis_admittance(mlog=mlog)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        mlog.close()
+    return loop.t / wall, loop.t / cpu, loop.t
+
+
+def impedance_rtf() -> tuple[float, float]:
+    from execute.loop import register_channels
+    from execute.mcaplog import McapLog
+    from execute.reproduce import run_thesis_impedance
+
+    with tempfile.TemporaryDirectory() as tmp:
+        mlog = McapLog.open(Path(tmp) / "run.mcap")
+        register_channels(mlog)
+        t0, c0 = time.perf_counter(), time.process_time()
+        run, _ = run_thesis_impedance(mlog=mlog)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        mlog.close()
+    sim = run.k_steps * 1e-3
+    return sim / wall, sim / cpu, sim
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeat", type=int, default=1)
+    args = ap.parse_args()
+    from execute.constants import CONTROL_DT_S
+    from execute.scene import isur_scene, wam_scene
+
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+    print("RTF = sim time / wall time; cpu RTF = sim time / this process's CPU time (less sensitive to")
+    print("other processes on a shared machine); ratio = loop RTF / bare mj_step RTF, same clock.")
+    print(f"{'loop':<24}{'sim s':>7}{'RTF':>8}{'bare':>8}{'ratio':>7}{'cpu RTF':>9}{'cpu bare':>9}{'ratio':>7}")
+    worst = []
+    for _ in range(args.repeat):
+        for name, fn, xml in (
+            ("admittance (I-SUR)", admittance_rtf, isur_scene(CONTROL_DT_S)),
+            ("impedance (7-DOF WAM)", impedance_rtf, wam_scene(CONTROL_DT_S)),
+        ):
+            b1 = bare_rtf(xml, 5.0)
+            rtf, cpu_rtf, sim = fn()
+            b2 = bare_rtf(xml, 5.0)
+            bw, bc = 0.5 * (b1[0] + b2[0]), 0.5 * (b1[1] + b2[1])
+            print(f"{name:<24}{sim:>7.1f}{rtf:>7.1f}x{bw:>7.1f}x{rtf / bw:>7.3f}{cpu_rtf:>8.1f}x{bc:>8.1f}x{cpu_rtf / bc:>7.3f}")
+            worst.append((rtf, cpu_rtf))
+    print(f"slowest loop: {min(w for w, _ in worst):.1f}x real time (wall), {min(c for _, c in worst):.1f}x (cpu); target >= 30x")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
