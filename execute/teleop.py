@@ -33,6 +33,7 @@ the requests, transfers and damping injection of (2.55)-(2.57) live here.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 from dataclasses import asdict, dataclass, field, replace
@@ -724,3 +725,68 @@ def log_into(mlog, result: SwitchResult, t_offset_ns: int = 0) -> int:
     for topic, t_ns, msg in sorted(rows, key=lambda r: r[1]):
         mlog.write(topic, max(0, t_ns + int(t_offset_ns)), msg)
     return len(rows)
+
+
+def _needle_axis_from_quat(q_wxyz) -> np.ndarray:
+    """R(q) @ (0, 0, -1): the needle direction of a /tool/pose orientation (as execute.loop logs it)."""
+    w, x, y, z = (float(v) for v in q_wxyz)
+    return -np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+
+
+def teleop_after_run(run_dir: Path | str, coupling: str = "two-layer", seed: int = 0,
+                     out_dir: Path | str | None = None, **overrides: Any) -> dict[str, Any]:
+    """Take over a needle run that ended on a tumour miss: switch, extract, reinsert.
+
+    Reads the run's ``run.mcap`` (``/supervisor/state`` for the ``tumor_miss`` event,
+    ``/tool/pose`` for the needle tip and direction, robot base frame) and ``execution.json``
+    (the first puncture's time gives the skin entry, hence the insertion depth), runs the
+    switch with ``coupling`` from that state, and writes ``teleop.mcap`` (the /teleop/*
+    channels on the run's clock) and ``teleop_summary.json`` into ``out_dir`` (default:
+    ``run_dir``). Raises TeleopError (exit code 2) naming the file when something is missing.
+    """
+    from execute.mcaplog import read_messages
+
+    run_dir = Path(run_dir)
+    mcap_path = run_dir / "run.mcap"
+    if not mcap_path.exists():
+        raise TeleopError(f"{mcap_path}: no run log to take over from")
+    poses: list[tuple[int, np.ndarray, np.ndarray]] = []
+    t_miss_ns = None
+    for topic, _, t_ns, msg in read_messages(mcap_path, ["/tool/pose", "/supervisor/state"]):
+        if topic == "/tool/pose":
+            pos, ori = msg["pose"]["position"], msg["pose"]["orientation"]
+            poses.append((t_ns, np.array([pos["x"], pos["y"], pos["z"]], float),
+                          _needle_axis_from_quat((ori["w"], ori["x"], ori["y"], ori["z"]))))
+        elif msg.get("event") == "tumor_miss" and t_miss_ns is None:
+            t_miss_ns = t_ns
+    if t_miss_ns is None:
+        raise TeleopError(f"{mcap_path}: the run has no tumor_miss event; nothing to take over")
+    before = [p for p in poses if p[0] <= t_miss_ns]
+    if not before:
+        raise TeleopError(f"{mcap_path}: no /tool/pose before the tumour miss")
+    _, tip, axis = before[-1]
+    depth = 0.0
+    exe = run_dir / "execution.json"
+    if exe.exists():
+        try:
+            punctures = json.loads(exe.read_text()).get("punctures") or []
+        except ValueError:
+            raise TeleopError(f"{exe}: not readable JSON") from None
+        if punctures:
+            t_skin_ns = int(round(float(punctures[0]["t_s"]) * 1e9))
+            at_skin = [p for p in poses if p[0] <= t_skin_ns] or poses[:1]
+            depth = max(0.0, float((tip - at_skin[-1][1]) @ axis))
+    p = switch_params_from_state(tip, axis, depth, **overrides)
+    r = run_switch_experiment(coupling, p, seed)
+    out = Path(out_dir) if out_dir is not None else run_dir
+    out.mkdir(parents=True, exist_ok=True)
+    offset_ns = t_miss_ns - int(round(p.t_switch_s * 1e9))
+    rows = [(topic, max(0, t + offset_ns), msg) for topic, t, msg in r.log_rows()]
+    logs = ["teleop.mcap"] if write_mcap(rows, out / "teleop.mcap", TELEOP_SCHEMAS) else []
+    from execute import teleop_report as rep
+
+    model = rep.TakeoverFile(generator=rep.stamp(), coupling=coupling, t_switch_run_s=t_miss_ns * 1e-9,
+                             tip_robot_m=tip.tolist(), needle_axis=axis.tolist(), depth_m=depth,
+                             summary=rep.CouplingSummary(**_jsonable(r.summary)), logs=logs)
+    (out / "teleop_summary.json").write_text(rep.dump(model))
+    return model.model_dump(mode="json")

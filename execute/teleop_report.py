@@ -67,6 +67,20 @@ class SwitchSummaryFile(Strict):
     logs: list[str]
 
 
+class TakeoverFile(Strict):
+    """``teleop_summary.json``: a needle run taken over after a tumour miss."""
+
+    schema_version: Literal[1] = SCHEMA_VERSION
+    generator: Generator
+    coupling: Literal["two-layer", "pd", "rest-length"]
+    t_switch_run_s: float = Field(description="run clock at the switch (the tumor_miss event)")
+    tip_robot_m: list[float] = Field(min_length=3, max_length=3)
+    needle_axis: list[float] = Field(min_length=3, max_length=3)
+    depth_m: float
+    summary: CouplingSummary
+    logs: list[str]
+
+
 class RotationBenefit(Strict):
     n_starts: int
     seed: int
@@ -145,6 +159,7 @@ class SutureExecutionFile(Strict):
 MODELS: dict[str, type[BaseModel]] = {
     "teleop_switch.schema.json": SwitchSummaryFile,
     "teleop_fixtures.schema.json": FixturesSummaryFile,
+    "teleop_takeover.schema.json": TakeoverFile,
     "suture_execution.schema.json": SutureExecutionFile,
 }
 

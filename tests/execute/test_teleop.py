@@ -233,3 +233,59 @@ def test_log_into_an_open_run_log_with_an_offset(tmp_path):
         n = tp.log_into(mlog, r, t_offset_ns=5_000_000_000)
     msgs = list(read_messages(tmp_path / "run.mcap"))
     assert len(msgs) == n and min(m[2] for m in msgs) == 5_000_000_000
+
+
+def _fake_needle_run(run_dir, miss=True):
+    """A run folder as the needle runner writes it: /tool/pose, /supervisor/state, execution.json."""
+    import json
+
+    from execute.mcaplog import McapLog, stamp
+
+    axis = np.array([0.0, 0.3, -1.0]) / np.linalg.norm([0.0, 0.3, -1.0])
+    # orientation mapping -z onto axis (w, x, y, z): rotation about x by the tilt
+    ang = math.atan2(0.3, 1.0)
+    q = (math.cos(ang / 2), math.sin(ang / 2), 0.0, 0.0)
+    skin = np.array([0.1, 0.0, 0.05])
+    with McapLog.open(run_dir / "run.mcap") as mlog:
+        mlog.register("/tool/pose", "foxglove.PoseInFrame")
+        mlog.register("/supervisor/state", {"title": "isur.SupervisorState", "type": "object"})
+        for k in range(31):
+            t_ns = k * 100_000_000
+            tip = skin + axis * (0.001 * (k - 10))  # reaches the skin at t = 1 s, 2 cm deep at 3 s
+            mlog.write("/tool/pose", t_ns, {"timestamp": stamp(t_ns), "frame_id": "robot_base",
+                                            "pose": {"position": dict(zip("xyz", tip.tolist())),
+                                                     "orientation": dict(zip("wxyz", q))}})
+        mlog.write("/supervisor/state", 3_000_000_000,
+                   {"state": "exception", "event": "tumor_miss" if miss else "force_limit"})
+    (run_dir / "execution.json").write_text(json.dumps({"punctures": [{"t_s": 1.0, "layer": "skin", "depth_m": 0.0}]}))
+    return axis
+
+
+def test_take_over_a_needle_run_after_a_tumour_miss(tmp_path):
+    pytest.importorskip("execute.mcaplog")
+    from execute.mcaplog import read_messages
+
+    axis = _fake_needle_run(tmp_path)
+    s = tp.teleop_after_run(tmp_path, "two-layer", seed=0, duration_s=16.0)
+    np.testing.assert_allclose(s["needle_axis"], axis, atol=1e-12)
+    assert s["depth_m"] == pytest.approx(0.02, abs=1e-9)
+    assert s["t_switch_run_s"] == pytest.approx(3.0)
+    assert s["summary"]["slave_force_at_switch_n"] == 0.0
+    times = [m[2] for m in read_messages(tmp_path / "teleop.mcap")]
+    assert min(times) == 3_000_000_000 - int(1e9)  # the switch instant lines up with the run clock
+    other = tmp_path / "no_miss"
+    other.mkdir()
+    _fake_needle_run(other, miss=False)
+    with pytest.raises(tp.TeleopError, match="no tumor_miss"):
+        tp.teleop_after_run(other)
+
+
+def test_needle_axis_matches_the_runner_convention():
+    loop = pytest.importorskip("execute.loop")
+    rng = np.random.default_rng(4)
+    for _ in range(10):
+        u = rng.normal(size=3)
+        u /= np.linalg.norm(u)
+        q = loop.quat_from_dir(u)
+        np.testing.assert_allclose(tp._needle_axis_from_quat(q), loop.dirs_from_quats(q[None])[0], atol=1e-12)
+        np.testing.assert_allclose(tp._needle_axis_from_quat(q), u, atol=1e-9)
