@@ -1,7 +1,6 @@
 """Benchmark: suture planning on a 1280x960 stereo pair.
 
-Prints the planner's wall time (median of repeats, after one warm-up run that
-also imports open3d) and its ratio against a baseline measured in the same
+Prints the planner's wall time (median of repeats, after one warm-up run) and its ratio against a baseline measured in the same
 process: one plain StereoSGBM pass at full resolution over the disparity range
 the calibration and the case's depth range allow (what a naive pipeline would
 spend on stereo alone). Also prints the accuracy against the ground truth for

@@ -9,6 +9,10 @@ import click
 from cli.common import CommandError, atomic_output_dir, echo_json, force_option, json_option, progress
 
 
+# Gap left open after stitching, as a fraction of the original width.
+AFTER_GAP_SCALE = 0.6
+
+
 def _size(value: str) -> tuple[int, int]:
     try:
         w, h = (int(x) for x in value.lower().split("x"))
@@ -29,12 +33,14 @@ def _size(value: str) -> tuple[int, int]:
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed (same seed, same pads, byte for byte).")
 @click.option("--spacing-mm", type=click.FloatRange(0.5, 50), default=5.0, show_default=True, help="Stitch spacing for the truth.")
 @click.option("--bite-mm", type=click.FloatRange(0.5, 50), default=5.0, show_default=True, help="Bite for the truth.")
+@click.option("--after-stitch", "after_stitch", type=click.IntRange(1, 20), default=None, metavar="N",
+              help="Also render each pad after N stitches (<name>-after-N/: closed up to stitch N, rest of the gap at 60 %).")
 @click.option("--image-format", type=click.Choice(["png", "jpg"]), default="png", show_default=True,
               help="png: lossless; jpg: quality 95 without chroma subsampling (compact examples).")
 @force_option
 @json_option
 def make_suture_pads(out: Path, kinds: str, count: int, size: str, seed: int, spacing_mm: float, bite_mm: float,
-                     image_format: str, force: bool, as_json: bool) -> None:
+                     after_stitch: int | None, image_format: str, force: bool, as_json: bool) -> None:
     """Render stereo pairs of textured suture pads with straight, curved and irregular wounds.
 
     Each pad is a case folder for `isur plan suture` (case.yaml, calib.json, left.png,
@@ -59,12 +65,19 @@ def make_suture_pads(out: Path, kinds: str, count: int, size: str, seed: int, sp
                 pad_seed = seed * 1000 + ki * 100 + i
                 name = f"{kind}-{i:02d}"
                 pad = make_pad(kind, pad_seed, wh, spacing_mm, bite_mm, name=name)
-                write_pad(pad, tmp / name, image_format)
-                w = pad.truth.wound
-                rows.append({"name": name, "kind": kind, "seed": pad_seed, "stitches": len(pad.truth.stitches),
-                             "length_mm": round(w.length_mm, 3) if w else 0.0,
-                             "mean_width_mm": round(w.mean_width_mm, 3) if w else 0.0,
-                             "distance_mm": round(pad.truth.distance_mm, 1), "baseline_mm": round(pad.truth.baseline_mm, 1)})
+                variants = [(name, pad)]
+                if after_stitch is not None and kind != "blank":
+                    after = ((after_stitch - 1) * spacing_mm, AFTER_GAP_SCALE)
+                    variants.append((f"{name}-after-{after_stitch}",
+                                     make_pad(kind, pad_seed, wh, spacing_mm, bite_mm, after=after, name=f"{name}-after-{after_stitch}")))
+                for vname, vpad in variants:
+                    write_pad(vpad, tmp / vname, image_format)
+                    w = vpad.truth.wound
+                    rows.append({"name": vname, "kind": kind, "seed": pad_seed, "stitches": len(vpad.truth.stitches),
+                                 "length_mm": round(w.length_mm, 3) if w else 0.0,
+                                 "mean_width_mm": round(w.mean_width_mm, 3) if w else 0.0,
+                                 "closed_mm": round(w.closed_mm, 3) if w else 0.0,
+                                 "distance_mm": round(vpad.truth.distance_mm, 1), "baseline_mm": round(vpad.truth.baseline_mm, 1)})
                 advance(1)
         (tmp / "index.json").write_text(json.dumps({"size": list(wh), "seed": seed, "pads": rows}, indent=2) + "\n")
     if as_json:

@@ -23,8 +23,13 @@ SGBM_BLOCK = 5
 # Disparity search half-width (working pixels) around the coarse estimate;
 # covers the disparity change across a pad tilted up to ~40 degrees.
 FINE_DISPARITY_MARGIN_PX = 24
-# Below this fraction of matched pixels the pair is not a stereo pair of one scene.
-MIN_MATCHED_FRACTION = 0.25
+# Matched-pixel fractions of the coarse pass (SGBM with a left-right check): pairs
+# of the synthetic pads match 0.92-0.99 as given and 0.15-0.38 when swapped.
+# Below MIN the pair is not a stereo pair of one scene; below GOOD the other
+# order is tried, and if it is better by SWAP_MARGIN the files are swapped.
+MIN_MATCHED_FRACTION = 0.5
+GOOD_MATCHED_FRACTION = 0.8
+SWAP_MARGIN = 0.3
 # RANSAC plane inlier distance: ~3x the depth noise of SGBM at 400 mm, 60 mm baseline.
 PLANE_RANSAC_DISTANCE_MM = 1.5
 PLANE_RANSAC_ITERATIONS = 400
@@ -32,8 +37,10 @@ PLANE_RANSAC_ITERATIONS = 400
 PLANE_MAX_POINTS = 60_000
 # Below this inlier fraction the pad is not planar enough for the plane model.
 MIN_PLANE_INLIER_FRACTION = 0.5
-# Seed for open3d's RANSAC so that plans are deterministic.
+# Seed of the RANSAC plane fit (plans are deterministic).
 RANSAC_SEED = 20140701
+# Hypotheses are scored on a random subset of this many points.
+RANSAC_SUBSET = 5000
 
 # --- wound segmentation ---------------------------------------------------
 # The redness feature (R - G) / (R + G + B) is a ratio, so it is insensitive to

@@ -3,7 +3,7 @@
 Disparity is computed coarse-to-fine: a 1/4-resolution pass over the whole
 disparity range that the calibration and the plausible depth range allow,
 then a 1/2-resolution pass over a narrow band around it. The reconstructed
-points (left camera frame, mm) are fitted with an open3d RANSAC plane and
+points (left camera frame, mm) are fitted with a seeded RANSAC plane and
 refined by least squares on its inliers.
 """
 
@@ -157,14 +157,17 @@ def reconstruct_surface(left_bgr: np.ndarray, right_bgr: np.ndarray, calib: Ster
     coarse = _sgbm(cl, cr, lo, hi - lo)
     frac = _match_fraction(coarse, lo, hi)
     stats["coarse_matched_fraction"] = frac
-    if frac < C.MIN_MATCHED_FRACTION:
+    if frac < C.GOOD_MATCHED_FRACTION:
+        # a swapped pair still matches in places (repeated texture); compare with the other order
         sl, sr, _, _ = rectified_pair(left_bgr, right_bgr, calib, rect, C.COARSE_DOWNSCALE, swap=True)
         swapped = _match_fraction(_sgbm(sl, sr, lo, hi - lo), lo, hi)
-        if swapped >= C.MIN_MATCHED_FRACTION and swapped > 2 * frac:
+        stats["coarse_matched_fraction_swapped"] = swapped
+        if swapped >= C.MIN_MATCHED_FRACTION and swapped > frac + C.SWAP_MARGIN:
             raise StereoMatchError(
                 f"{left_path}, {right_path}: the left and right images appear to be swapped "
                 f"({frac:.0%} of pixels match as given, {swapped:.0%} when swapped)"
             )
+    if frac < C.MIN_MATCHED_FRACTION:
         raise StereoMatchError(
             f"{left_path}, {right_path}: the images do not match as a stereo pair of one scene "
             f"(only {frac:.0%} of pixels matched; wrong images, wrong calibration or no texture?)"
@@ -198,22 +201,40 @@ def reconstruct_surface(left_bgr: np.ndarray, right_bgr: np.ndarray, calib: Ster
 
 
 def fit_plane(pts: np.ndarray, left_path: Path, right_path: Path) -> Surface:
-    import open3d as o3d
+    """RANSAC plane (seeded, numpy) refined by least squares on its inliers.
 
-    o3d.utility.random.seed(C.RANSAC_SEED)
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-    _model, inliers = pcd.segment_plane(C.PLANE_RANSAC_DISTANCE_MM, 3, C.PLANE_RANSAC_ITERATIONS)
-    inliers = np.asarray(inliers)
-    frac = len(inliers) / len(pts)
+    Not open3d's ``segment_plane``: it runs multi-threaded and gives a
+    slightly different plane from run to run even with a fixed seed, and
+    plans must be repeatable.
+    """
+    rng = np.random.default_rng(C.RANSAC_SEED)
+    sub = pts[rng.choice(len(pts), min(C.RANSAC_SUBSET, len(pts)), replace=False)]
+    idx = rng.integers(0, len(sub), size=(C.PLANE_RANSAC_ITERATIONS, 3))
+    a, b, c = sub[idx[:, 0]], sub[idx[:, 1]], sub[idx[:, 2]]
+    normals = np.cross(b - a, c - a)
+    length = np.linalg.norm(normals, axis=1)
+    ok = length > 1e-9
+    normals, a = normals[ok] / length[ok, None], a[ok]
+    offsets = np.einsum("ij,ij->i", normals, a)
+    counts = (np.abs(sub @ normals.T - offsets) < C.PLANE_RANSAC_DISTANCE_MM).sum(axis=0)
+    best = int(np.argmax(counts))
+    n, d = normals[best], offsets[best]
+    for _ in range(3):  # least squares on the inliers, re-selected against the refined plane
+        inl = np.abs(pts @ n - d) < C.PLANE_RANSAC_DISTANCE_MM
+        p = pts[inl]
+        centroid = p.mean(axis=0)
+        _u, _s, vt = np.linalg.svd(p - centroid, full_matrices=False)
+        n = vt[2]
+        d = float(n @ centroid)
+    inl = np.abs(pts @ n - d) < C.PLANE_RANSAC_DISTANCE_MM
+    frac = float(inl.mean())
     if frac < C.MIN_PLANE_INLIER_FRACTION:
         raise StereoMatchError(
             f"{left_path}, {right_path}: the reconstructed pad is not planar ({frac:.0%} of points on the best plane)"
         )
-    p = pts[inliers]
+    p = pts[inl]
     centroid = p.mean(axis=0)
-    _u, _s, vt = np.linalg.svd(p - centroid, full_matrices=False)
-    n = vt[2]
     if n @ centroid > 0:
         n = -n
     res = (p - centroid) @ n
-    return Surface(centroid, n, float(np.sqrt(np.mean(res ** 2))), float(frac), int(len(pts)))
+    return Surface(centroid, n, float(np.sqrt(np.mean(res ** 2))), frac, int(len(pts)))

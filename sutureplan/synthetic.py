@@ -50,6 +50,8 @@ UNDISTORT_GRID_PX = 4
 # Lengths are chosen as spacing * n + this, so that the number of stations is
 # not decided by a fraction of a millimetre of measured length.
 LENGTH_REMAINDER_FRACTION = 0.5
+# Tightest bend of an irregular wound's axis.
+MIN_AXIS_RADIUS_MM = 15.0
 # The pad texture is defined over [-this, this] mm in both directions (beyond
 # it, it repeats mirrored): wider than the field of view at 400 mm.
 PAD_HALF_EXTENT_MM = 320.0
@@ -175,6 +177,16 @@ def make_wound(kind: str, length_mm: float, width_mm: float, rng: np.random.Gene
         a1, a2 = rng.uniform(0.03, 0.05), rng.uniform(0.01, 0.02)
         ph1, ph2 = rng.uniform(0, 2 * np.pi, size=2)
         y = a1 * np.sin(2 * np.pi * k1 * t + ph1) + a2 * np.sin(2 * np.pi * k2 * t + ph2)
+        # flatten until the tightest bend has a radius of MIN_AXIS_RADIUS_MM: tighter,
+        # and the perpendicular stitch lines (half-width + bite long) would cross
+        for _ in range(40):
+            raw = np.stack([t, y], axis=1) * (length_mm / _arclength(np.stack([t, y], axis=1))[-1])
+            d1 = np.gradient(raw, axis=0)
+            d2 = np.gradient(d1, axis=0)
+            kappa = np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / np.linalg.norm(d1, axis=1) ** 3
+            if kappa.max() <= 1.0 / MIN_AXIS_RADIUS_MM:
+                break
+            y = 0.85 * y
         raw = np.stack([t, y], axis=1)
     else:
         raise ValueError(f"unknown wound kind {kind!r}")
@@ -618,7 +630,7 @@ def write_pad(pad: Pad, folder: Path, image_format: Literal["png", "jpg"] = "png
     case = pad.case.model_copy(update={"images": names})
     write_case(folder, case, pad.calibration)
     if image_format == "png":
-        params = [cv2.IMWRITE_PNG_COMPRESSION, 9]
+        params = [cv2.IMWRITE_PNG_COMPRESSION, 3]  # noisy images: level 9 saves 1.5 % at twice the time
     else:
         params = [cv2.IMWRITE_JPEG_QUALITY, 95, cv2.IMWRITE_JPEG_SAMPLING_FACTOR, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444]
     for name, img in ((names.left, pad.left_bgr), (names.right, pad.right_bgr)):

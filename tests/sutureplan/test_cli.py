@@ -111,3 +111,16 @@ def test_make_suture_pads_is_deterministic(tmp_path, capsys):
 def test_make_suture_pads_bad_options(tmp_path, capsys, args, message):
     rc, _out, err = _run(capsys, "datasets", "make-suture-pads", "--out", str(tmp_path / "o"), *args)
     assert rc == 2 and message in err and not (tmp_path / "o").exists()
+
+
+def test_make_suture_pads_after_stitch_variant(tmp_path, capsys):
+    rc, out, err = _run(capsys, "datasets", "make-suture-pads", "--out", str(tmp_path / "p"), "--size", "320x240",
+                        "--kinds", "curved", "--after-stitch", "2", "--json")
+    assert rc == 0, err
+    rows = {r["name"]: r for r in json.loads(out)["pads"]}
+    assert set(rows) == {"curved-00", "curved-00-after-2"}
+    assert rows["curved-00-after-2"]["closed_mm"] == 5.0 and rows["curved-00"]["closed_mm"] == 0.0
+    before = json.loads((tmp_path / "p" / "curved-00" / "truth.json").read_text())
+    after = json.loads((tmp_path / "p" / "curved-00-after-2" / "truth.json").read_text())
+    assert before["wound"]["axis_cam_mm"] == after["wound"]["axis_cam_mm"]  # same wound, same place
+    assert after["wound"]["mean_width_mm"] < before["wound"]["mean_width_mm"]
