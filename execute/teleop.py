@@ -54,6 +54,8 @@ RAISED_COSINE_FORMS = ("normalised", "thesis")
 BALANCE_TOL_J = 1e-9
 # "within 0.01 m": the thesis' alignment distance (ch. 4.3.3), also e2 and lambda2.
 ALIGNED_DISTANCE_M = 0.01
+# How far above the skin the operator takes the needle tip before reinserting it.
+EXTRACT_CLEARANCE_M = 0.01
 # Rows per second in the MCAP logs (the loop runs at 1 kHz; 100 Hz is plenty to plot).
 LOG_RATE_HZ = 100
 
@@ -684,8 +686,11 @@ def switch_params_from_state(slave_tip_m, needle_axis, depth_m: float, master_m=
     offset = (np.asarray(THESIS_OFFSET_M) if master_m is None else np.asarray(master_m, float) - tip)
     tissue = replace(overrides.pop("tissue", TissueParams()), depth_at_switch_m=float(depth_m),
                      axis=tuple(float(a) for a in axis / np.linalg.norm(axis)))
+    # the operator pulls the needle fully out (1 cm clear of the skin) and reinserts it as deep
+    task = overrides.pop("task", replace(TaskParams(), extract_m=float(depth_m) + EXTRACT_CLEARANCE_M,
+                                         reinsert_m=float(depth_m) + EXTRACT_CLEARANCE_M))
     return SwitchParams(slave_at_switch_m=tuple(float(v) for v in tip), offset_m=tuple(float(v) for v in offset),
-                        tissue=tissue, **overrides)
+                        tissue=tissue, task=task, **overrides)
 
 
 REPRODUCE_TARGETS = ("thesis-switch", "thesis-fixtures")
