@@ -89,3 +89,21 @@ def test_reproduce_thesis_fixtures_writes_figures_and_a_valid_summary(tmp_path):
         assert (tmp_path / name).stat().st_size > 0
     doc = json.loads((tmp_path / "fixtures_summary.json").read_text())
     jsonschema.validate(doc, json.loads((rep.SCHEMA_DIR / "teleop_fixtures.schema.json").read_text()))
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=8, deadline=None)
+@given(ang=st.floats(-0.8, 0.8), r=st.floats(0.026, 0.05), seed=st.integers(0, 1000),
+       tremor=st.floats(0.0, 0.3), force=st.floats(0.2, 2.0))
+def test_applied_rotations_satisfy_prop_4_for_random_operators(ang, r, seed, tremor, force):
+    c = np.asarray(da.OBSTACLE_CENTRE_M)
+    start = (c[0] + r * np.sin(ang), c[1] + r * np.cos(ang), 0.0)
+    op = da.AimingOperator(tremor_n=tremor, max_force_n=force)
+    res = da.run_dual_arm_teleop(da.obstacle_scene(start_a_m=start), rotation=True, seed=seed, duration_s=0.4,
+                                 dt_s=0.002, operator=op, with_slaves=False)
+    for a, b, v in zip(res.f_ast_a_n, res.f_rot_a_n, res.v_a):
+        assert fx.satisfies_constraint(a, b, v)
+        assert float(b @ v) <= float(a @ v) + 1e-12
