@@ -23,11 +23,13 @@ EVENTS = ("e0", "e1", "e2")
 INTERNAL = ("i0",)
 
 
-def _guard(rng: random.Random) -> str | None:
+def _guard(rng: random.Random, states: list[str]) -> str | None:
     atoms = [*FLAGS, *INPUTS]
     r = rng.random()
     if r < 0.35:
         return None
+    if r < 0.4 and states:
+        return f"active('{rng.choice(states)}') and {rng.choice(atoms)}"
     if r < 0.6:
         return rng.choice(atoms)
     if r < 0.75:
@@ -94,7 +96,7 @@ def random_chart(seed: int) -> dict:
             tr["event"] = rng.choice(EVENTS)
         elif r < 0.85:
             tr["event"] = rng.choice(INTERNAL)
-        guard = _guard(rng)
+        guard = _guard(rng, targets)
         if "event" not in tr and guard is None:
             guard = rng.choice(INPUTS)  # eventless and unguarded would loop forever
         if guard:
