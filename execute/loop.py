@@ -175,6 +175,7 @@ class AdmittanceLoop:
     sensor_noise_n: float = 0.01  # ATI Nano17 class, 1 sigma
     seed: int = 0
     surgeon_delay_s: float = 2.0
+    teleop_on_miss: bool = False  # the surgeon takes over after a tumour miss (thesis ch. 4.3.3)
     mlog: McapLog | None = None
 
     def __post_init__(self):
@@ -262,6 +263,8 @@ class AdmittanceLoop:
             level = LOG_LEVEL_ERROR if tr.target == "exception" else LOG_LEVEL_INFO
             self._log_state(event, tr.source, tr.target, level, why or EVENT_REASONS.get(event, ""))
             self._enter(tr.target, event)
+            if tr.target == "exception" and event == "tumor_miss" and self.teleop_on_miss:
+                self.pending.append((self.t + 0.5 * self.surgeon_delay_s, "switch_to_teleop"))
 
     def _start_move(self, waypoints, dirs, lim):
         quats = np.array([quat_from_dir(u) for u in dirs])
@@ -527,6 +530,8 @@ class ImpedanceRun:
     punctures: list = field(default_factory=list)
     tank_min: float = math.inf
     supplied_j: float = 0.0
+    joint_dissipated_j: float = 0.0  # by the arm's own joint damping (not seen by the tank)
+    e_end_m: tuple = (0.0, 0.0, 0.0)
     k_steps: int = 0
 
 
@@ -590,6 +595,7 @@ def run_impedance(
     prev_depth = None
     minv_j = np.zeros((3, m.nv))
     kv_of_step = [k_v_of_t(k * dt) for k in range(traj.n)]
+    from execute.scene import WAM_JOINT_DAMPING_NM_S_PER_RAD as joint_damping
     ks, ds = rot_stiffness_nm_per_rad, rot_damping_nm_s_per_rad
     en = [float(v) for v in entry_m]
     wrench = np.zeros(6)
@@ -610,7 +616,7 @@ def run_impedance(
             mujoco.mj_solveM(m, d, minv_j, jp)  # rows: (M^-1 J^T)^T
             lam = np.linalg.inv(jp @ minv_j.T)  # Lambda(x) (2.12), translational block
         f_c, tank, mem, info = impedance_wrench(e, de, acc[k], lam, tank, mem, params, tank_params, (kv, kv, kv), dt)
-        run.supplied_j += dt * (f_tissue[0] * tw[0] + f_tissue[1] * tw[1] + f_tissue[2] * tw[2])
+        run.supplied_j += dt * (f_tissue[0] * de[0] + f_tissue[1] * de[1] + f_tissue[2] * de[2])  # port (F_ext, e')
         xm = tip_site.xmat  # row-major 3x3: the tool z axis is column 2
         cx, cy, cz = float(xm[2]), float(xm[5]), float(xm[8])
         wrench[:3] = f_c
@@ -618,6 +624,8 @@ def run_impedance(
         wrench[4] = ks * (cz * zx - cx * zz) - ds * tw[4]
         wrench[5] = ks * (cx * zy - cy * zx) - ds * tw[5]
         d.ctrl[:] = jac.T @ wrench + d.qfrc_bias
+        qv = d.qvel
+        run.joint_dissipated_j += dt * joint_damping * float(qv @ qv)
         physics.step()
         # tissue along the insertion axis
         tip = tip_site.xpos.tolist()
@@ -653,4 +661,5 @@ def run_impedance(
                 mlog.write("/controller/setpoint", t_ns, {"x_d_m": xd, "x_ref_m": xd, "x_m": x})
                 mlog.write("/sensor/wrench", t_ns, {"force_n": f_meas, "torque_nm": [0.0, 0.0, 0.0], "valid": True})
         run.k_steps = k + 1
+    run.e_end_m = tuple(e)
     return run

@@ -137,6 +137,17 @@ def reproduce(name: str, out: Path, seed: int = 0, scenario: str = "nominal") ->
     return res
 
 
+def _impedance_balance(run, d_tank_j: float) -> EnergyBalance:
+    """W = task kinetic energy + 1/2 e.K_c e + T; the arm is at rest at both ends. The arm's joint
+    damping is dissipation the tank does not see; what remains is model mismatch (Coriolis
+    compensated with xd instead of xd_d, Lambda(x) feed-forward of the translation only)."""
+    from execute.reproduce import K_C_WAM
+
+    stored = d_tank_j + 0.5 * K_C_WAM * float(np.dot(run.e_end_m, run.e_end_m))
+    return EnergyBalance(stored_j=stored, dissipated_j=run.joint_dissipated_j, supplied_j=run.supplied_j,
+                         residual_j=stored + run.joint_dissipated_j - run.supplied_j)
+
+
 def _impedance_result(run, seed, wall) -> Execution:
     from execute.reproduce import T_INSERT_S
 
@@ -165,8 +176,7 @@ def _impedance_result(run, seed, wall) -> Execution:
         tracking_error_max_mm=track,
         tank=TankSummary(initial_j=1.0, final_j=float(e[-1]), min_j=run.tank_min, epsilon_j=0.1, upper_j=10.0,
                          never_below_epsilon=bool(run.tank_min > 0.1)),
-        energy_balance=EnergyBalance(stored_j=float(e[-1] - 1.0), dissipated_j=0.0, supplied_j=run.supplied_j,
-                                     residual_j=float(e[-1] - 1.0) - run.supplied_j),
+        energy_balance=_impedance_balance(run, float(e[-1] - 1.0)),
         final_state="done",
         safe=True,
         events=[],
@@ -175,8 +185,12 @@ def _impedance_result(run, seed, wall) -> Execution:
     )
 
 
-def execute_plan(plan_path, case_path, out: Path, scenario: str = "nominal", seed: int = 0) -> Execution:
-    """Run every needle of a cryo plan on the simulated I-SUR robot; write outputs into ``out``."""
+def execute_plan(plan_path, case_path, out: Path, scenario: str = "nominal", seed: int = 0, teleop: str | None = None) -> Execution:
+    """Run every needle of a cryo plan on the simulated I-SUR robot; write outputs into ``out``.
+
+    With ``teleop`` (a coupling of execute.teleop), a tumour miss is followed by the surgeon's
+    switch to teleoperation, and the switch is simulated from the state the run ended in
+    (``teleop.mcap``, ``teleop_summary.json``, issue 7)."""
     from cryoplan.anatomy import load_anatomy
     from cryoplan.case import load_case
     from cryoplan.plan import load_plan
@@ -228,6 +242,7 @@ def execute_plan(plan_path, case_path, out: Path, scenario: str = "nominal", see
             needle_change_m=world.needle_change_m,
             plan_path=plan_path_fn,
             distance_fn=world.distance_fn,
+            teleop_on_miss=teleop is not None,
         )
         loop.run(max_s=120.0 + 60.0 * len(world.sites))
     finally:
@@ -236,7 +251,21 @@ def execute_plan(plan_path, case_path, out: Path, scenario: str = "nominal", see
     res = _admittance_result(loop, "plan", scenario, seed, wall, case_id=case.case_id)
     figures.admittance_figures(loop.rec, loop.events, _regions(loop), out)
     (out / "execution.json").write_text(dump(res))
+    if teleop is not None and res.final_state == "teleoperated":
+        from execute import teleop as tp
+
+        tp.teleop_after_run(out, coupling=teleop, seed=seed)
     return res
+
+
+def execute_suture_plan(plan_path, out: Path, teleop: bool = False, fixture_rotation: bool = True, seed: int = 0) -> dict:
+    """A suture plan on the dual-arm robot (execute/suture_task.py, issue 7); its summary."""
+    from execute import suture_task
+
+    plan = suture_task.load_suture_plan(plan_path)
+    res = suture_task.run_suture_plan(plan, teleop=teleop, fixture_rotation=fixture_rotation, seed=seed, source=str(plan_path))
+    suture_task.write_suture_outputs(res, out)
+    return res.summary()
 
 
 def transform_back(r_from_p, p_robot):
