@@ -149,3 +149,37 @@ def test_report_and_overlay(plans):
     plan = res.plan
     assert res.plan.suture_to_wound_ratio == pytest.approx(plan.suture_length_mm / plan.wound.length_mm, rel=1e-3)
     assert json.loads(plan_json(plan))["frame"] == "left_camera"
+
+
+def _relight(folder, tmp_path, name, gain_from, gain_to, bgr_cast):
+    import cv2
+
+    dst = tmp_path / name
+    shutil.copytree(folder, dst)
+    for im in ("left.png", "right.png"):
+        img = cv2.imread(str(dst / im)).astype(np.float32)
+        ramp = np.linspace(gain_from, gain_to, img.shape[1], dtype=np.float32)[None, :, None]
+        cv2.imwrite(str(dst / im), np.clip(img * ramp * np.asarray(bgr_cast, np.float32), 0, 255).astype(np.uint8))
+    return dst
+
+
+@pytest.mark.parametrize("gain_from, gain_to, bgr_cast", [
+    (0.5, 1.3, (1.0, 1.0, 1.0)),  # strong illumination gradient across the image
+    (0.45, 0.45, (1.15, 1.0, 0.9)),  # under-exposed, cool white balance
+])
+def test_robust_to_lighting_and_white_balance(pads, tmp_path, gain_from, gain_to, bgr_cast):
+    pad, folder = pads["curved"]
+    case = _relight(folder, tmp_path, "relit", gain_from, gain_to, bgr_cast)
+    result = compare(plan_suture(load_case(case)).plan, pad.truth)
+    assert result["count_match"] and result["rms_mm"] < RMS_LIMIT_MM and result["spacing_error_mm"] < SPACING_LIMIT_MM, result
+
+
+def test_featureless_images_say_no_wound(pads, tmp_path):
+    import cv2
+
+    folder = tmp_path / "grey"
+    shutil.copytree(pads["straight"][1], folder)
+    for im in ("left.png", "right.png"):
+        cv2.imwrite(str(folder / im), np.full((960, 1280, 3), 128, np.uint8))
+    with pytest.raises(NoWoundError, match="left.png: no wound found"):
+        plan_suture(load_case(folder))
