@@ -116,7 +116,8 @@ def resolve_params(params: dict | None) -> dict:
             else:
                 out[k] = str(v)
         except (TypeError, ValueError):
-            raise ParameterError(f"--param {k}={v}: expected a {type(d).__name__}") from None
+            kinds = {bool: "true or false", int: "an integer", float: "a number", list: "a comma-separated list of numbers"}
+            raise ParameterError(f"--param {k}={v}: expected {kinds.get(type(d), 'a string')}") from None
     if out["objective"] not in ("weighted", "thesis"):
         raise ParameterError(f"--param objective={out['objective']}: expected 'weighted' or 'thesis'")
     if out["defect_spacing_mm"] <= 0.2 or out["fine_check_spacing_mm"] <= 0.1:
@@ -186,25 +187,37 @@ def _fine_points(anatomy: Anatomy, case: CryoCase, params) -> np.ndarray:
                               params["fine_check_spacing_mm"] * constants.MM)
 
 
-def _blocking(problem, attempts, case) -> tuple[str, dict]:
-    """Name the constraint that blocks a plan (for the diagnostic report)."""
+def _reachability(problem, n_samples: int = 20) -> tuple[int, int, dict[str, int]]:
+    """(reachable, sampled, rejection reasons): target points (evenly strided) that some admissible
+    needle could hold as its iceball centre, checking every hole."""
     from cryoplan.problem import Evaluator
 
     ev = Evaluator(problem, np.zeros((0, 3)), np.zeros((0, 3)))
-    tidx = np.flatnonzero(ev.target)
-    sample = tidx[np.linspace(0, len(tidx) - 1, min(60, len(tidx))).astype(int)]
+    tidx = ev.target_idx
+    sample = tidx[np.linspace(0, len(tidx) - 1, min(n_samples, len(tidx))).astype(int)]
     reasons: dict[str, int] = {}
     reachable = 0
     for i in sample:
         c = ev.points[i]
         ok = False
-        for h in range(len(problem.holes_m)):
-            why = problem.needle_ok(c, h)
+        order = problem.hole_order(c, None)
+        for h in order:
+            why = problem.needle_ok(c, int(h))
             if why is None:
                 ok = True
                 break
             reasons[why] = reasons.get(why, 0) + 1
+        if not len(order):  # hole_order already dropped forbidden holes and holes too far to reach
+            key = "forbidden_hole" if not problem.hole_allowed.any() else "needle_length"
+            reasons[key] = reasons.get(key, 0) + 1
         reachable += ok
+    return reachable, len(sample), reasons
+
+
+def _blocking(problem, attempts, case, reach=None) -> tuple[str, dict]:
+    """Name the constraint that blocks a plan (for the diagnostic report)."""
+    reachable, n_sample, reasons = reach if reach is not None else _reachability(problem)
+    sample = range(n_sample)
     details = {"reachable_target_fraction": reachable / max(len(sample), 1), "needle_rejections": reasons,
                "search_rejections": dict(sorted(problem.rejections.items()))}
     if reachable == 0:
@@ -252,6 +265,7 @@ def plan_case(case: CryoCase, anatomy: Anatomy | None = None, *, planner: str = 
     safety = p["coverage_safety_mm"]
     result = None
     fine_pts = None
+    reach = None
     problem = None
     attempts: list = []
     diag: dict[str, Any] = {"planner": planner, "case_id": case.case_id, "passes": []}
@@ -260,6 +274,12 @@ def plan_case(case: CryoCase, anatomy: Anatomy | None = None, *, planner: str = 
         problem = build_problem(case, anatomy, p, safety)
         timings[f"defect_field_s[{retry}]"] = time.perf_counter() - t1
         t1 = time.perf_counter()
+        if retry == 0:
+            reach = _reachability(problem)
+            timings["reachability_s"] = time.perf_counter() - t1
+            if reach[0] == 0:  # no target point can be reached by any admissible needle
+                diag["passes"].append({"safety_mm": safety, "unreachable": True})
+                break
         if planner == "thesis":
             att = None
             if result is not None:  # warm start from the previous pass's plan
@@ -296,7 +316,7 @@ def plan_case(case: CryoCase, anatomy: Anatomy | None = None, *, planner: str = 
             result = None
     diag["fcl_queries"] = problem.checker.queries if problem is not None else 0
     if result is None:
-        blocking, details = _blocking(problem, attempts, case)
+        blocking, details = _blocking(problem, attempts, case, reach)
         diag.update({"blocking": blocking, **details, "timings_s": timings})
         msg = f"no admissible plan: blocked by {blocking}"
         diag["message"] = msg

@@ -1,0 +1,98 @@
+"""``isur plan cryo`` as a user calls it: files written, JSON printed, exit codes, bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import trimesh
+from click.testing import CliRunner
+
+from cli.common import run_guarded
+from cli.main import isur
+from cryoplan.plan import load_plan
+from tests.cryoplan.synthetic import write_case
+
+
+def _run(args, capsys):
+    rc = run_guarded(isur, args)
+    cap = capsys.readouterr()
+    return rc, cap.out, cap.err
+
+
+@pytest.fixture(scope="module")
+def case_dir(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("cli_case")
+    write_case(folder, tumor_radius_mm=10.0, rib="side")
+    return folder
+
+
+def test_plan_writes_every_output_and_prints_json(case_dir, tmp_path, capsys):
+    out = tmp_path / "plan"
+    rc, stdout, err = _run(["plan", "cryo", str(case_dir), "--out", str(out), "--json"], capsys)
+    assert rc == 0, err
+    summary = json.loads(stdout)
+    assert summary["feasible"] is True and summary["n_needles"] >= 1
+    assert summary["metrics"]["tumor_coverage"] == 1.0
+    assert {p.name for p in out.iterdir()} == {"plan.json", "plan.mrk.json", "iceballs.stl", "overview.png",
+                                               "report.md", "diagnostics.json"}
+    plan = load_plan(out / "plan.json")
+    assert plan.metrics.constraint_violations == [] and len(plan.needles) == summary["n_needles"]
+    mrk = json.loads((out / "plan.mrk.json").read_text())
+    assert len(mrk["markups"]) == len(plan.needles)
+    stl = trimesh.load(out / "iceballs.stl", force="mesh")
+    assert stl.is_watertight
+    # the union of the iceballs is at most their summed volume, at least the largest one
+    one = 4 / 3 * 3.141592653589793 * 13.5**2 * 25.0
+    assert one * 0.98 <= stl.volume <= one * len(plan.needles) * 1.001
+    assert (out / "overview.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "tumor_coverage" in (out / "report.md").read_text()
+
+
+def test_infeasible_case_exits_3_with_a_diagnostic_report(tmp_path, capsys):
+    case = tmp_path / "case"
+    write_case(case, tumor_radius_mm=10.0, rib="over")
+    out = tmp_path / "out"
+    rc, stdout, err = _run(["plan", "cryo", str(case), "--out", str(out), "--no-figure"], capsys)
+    assert rc == 3
+    assert err.count("\n") == 1 and err.startswith("isur: error: ") and "clearance:rib" in err
+    assert "Traceback" not in err
+    names = {p.name for p in out.iterdir()}
+    assert names == {"report.md", "diagnostics.json"}
+    diag = json.loads((out / "diagnostics.json").read_text())
+    assert diag["blocking"] == "clearance:rib"
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--param", "w_T_E"], "expected key=value"),
+    (["--param", "no_such=1"], "unknown planner parameter"),
+    (["--param", "ff_max_sweeps=many"], "expected an integer"),
+    (["--planner", "magic"], "magic"),
+])
+def test_bad_options_exit_2_without_output(case_dir, tmp_path, capsys, args, needle):
+    out = tmp_path / "out"
+    rc, _, err = _run(["plan", "cryo", str(case_dir), "--out", str(out), *args], capsys)
+    assert rc == 2 and needle in err and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_missing_case_exits_2_naming_the_file(tmp_path, capsys):
+    out = tmp_path / "out"
+    rc, _, err = _run(["plan", "cryo", str(tmp_path / "nope"), "--out", str(out)], capsys)
+    assert rc == 2 and "nope" in err and "not found" in err
+    assert not out.exists()
+
+
+def test_non_empty_output_needs_force(case_dir, tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "keep.txt").write_text("x")
+    rc, _, err = _run(["plan", "cryo", str(case_dir), "--out", str(out)], capsys)
+    assert rc == 2 and "--force" in err
+    assert (out / "keep.txt").exists()
+
+
+def test_help_lists_the_planners():
+    r = CliRunner().invoke(isur, ["plan", "cryo", "--help"])
+    assert r.exit_code == 0 and "thesis" in r.output and "baseline" in r.output
