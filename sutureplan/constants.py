@@ -61,6 +61,17 @@ GRID_CELL_MM = 0.1
 GRID_MARGIN_MM = 6.0
 
 # --- axis and edges ------------------------------------------------------
+# Bins along the PCA axis for the initial centre line.
+PCA_BIN_MM = 0.5
+# Sections for the integrated width reach this far beyond the widest half-width
+# (2.5 mm: outside the edge blur, with 1 mm of pad for the local pad level).
+SECTION_MARGIN_MM = 2.5
+# Step along the axis of the tip refinement's sections.
+TIP_SECTION_STEP_MM = 0.1
+# Guards against division by zero in interpolations (values are O(0.01..1)).
+DIVISION_GUARD = 1e-9
+# A station at a multiple of the spacing counts as on the wound within this (float noise).
+ARCLENGTH_EPS_MM = 1e-9
 # Resampling step along the axis.
 AXIS_STEP_MM = 0.25
 # Kernel of the local quadratic regression smoothing the axis (mm of arclength):

@@ -21,7 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from sutureplan import constants as C
 from sutureplan.case import Generator, LoadedCase, SutureSettings, first_error, generator_stamp
-from sutureplan.errors import SuturePlanFileError
+from sutureplan.errors import SuturePlanFileError, SutureInfeasibleError
 
 log = logging.getLogger(__name__)
 
@@ -182,7 +182,8 @@ def plan_suture(loaded: LoadedCase, previous: SuturePlan | None = None, after_st
         s_first = axis.project(grid.from_cam(np.asarray(kept[-1].station_cam_mm))) + spacing
     else:
         s_first = 0.0
-    n_new = int(np.floor((axis.length_mm - s_first) / spacing + 1e-9)) + 1 if axis.length_mm >= s_first - 1e-9 else 0
+    eps = C.ARCLENGTH_EPS_MM
+    n_new = int(np.floor((axis.length_mm - s_first) / spacing + eps)) + 1 if axis.length_mm >= s_first - eps else 0
     stations = s_first + spacing * np.arange(max(n_new, 0))
     stitches = list(kept)
     if len(stations):
@@ -195,8 +196,6 @@ def plan_suture(loaded: LoadedCase, previous: SuturePlan | None = None, after_st
             stitches.append(PlanStitch(index=len(stitches), station_cam_mm=_r(sc[i]), left_cam_mm=_r(lc[i]), right_cam_mm=_r(rc[i]),
                                        left_px=_r(lpx[i], 3), right_px=_r(rpx[i], 3), width_mm=round(float(hl[i] + hr[i]), 4)))
     if not stitches:
-        from sutureplan.errors import SutureInfeasibleError
-
         raise SutureInfeasibleError(f"{loaded.left_path}: no stitch fits on a wound {axis.length_mm:.1f} mm long")
 
     # outputs sampled every OUTPUT_AXIS_STEP_MM
@@ -224,7 +223,7 @@ def plan_suture(loaded: LoadedCase, previous: SuturePlan | None = None, after_st
         wound=wound,
         stitches=stitches,
         suture_length_mm=round(suture, 4),
-        suture_to_wound_ratio=round(suture / max(axis.length_mm, 1e-9), 4),
+        suture_to_wound_ratio=round(suture / max(axis.length_mm, C.DIVISION_GUARD), 4),
         diagnostics=PlanDiagnostics(
             coarse_matched_fraction=round(stereo_stats["coarse_matched_fraction"], 4),
             fine_matched_fraction=round(stereo_stats["fine_matched_fraction"], 4),

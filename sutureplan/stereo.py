@@ -213,7 +213,7 @@ def fit_plane(pts: np.ndarray, left_path: Path, right_path: Path) -> Surface:
     a, b, c = sub[idx[:, 0]], sub[idx[:, 1]], sub[idx[:, 2]]
     normals = np.cross(b - a, c - a)
     length = np.linalg.norm(normals, axis=1)
-    ok = length > 1e-9
+    ok = length > C.DIVISION_GUARD  # degenerate (collinear) samples
     normals, a = normals[ok] / length[ok, None], a[ok]
     offsets = np.einsum("ij,ij->i", normals, a)
     counts = (np.abs(sub @ normals.T - offsets) < C.PLANE_RANSAC_DISTANCE_MM).sum(axis=0)

@@ -57,7 +57,7 @@ def segment_image(bgr: np.ndarray, path: Path) -> ImageSegmentation:
 
     score = redness(bgr)
     pad_level = float(np.median(score))
-    sd = float(1.4826 * np.median(np.abs(score - pad_level))) + 1e-6
+    sd = float(1.4826 * np.median(np.abs(score - pad_level))) + C.DIVISION_GUARD  # robust sd (MAD)
     cand = (score > pad_level + C.MIN_CLASS_SEPARATION * sd).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(cand, connectivity=8)
     if n <= 1:
@@ -217,7 +217,7 @@ def edge_distances(grid: MetricGrid, thr: float, c: np.ndarray, n: np.ndarray) -
         i = np.clip(first, 1, len(offs) - 1)
         v0 = val[np.arange(len(c)), i - 1]
         v1 = val[np.arange(len(c)), i]
-        frac = np.clip((v0 - thr) / np.maximum(v0 - v1, 1e-9), 0.0, 1.0)
+        frac = np.clip((v0 - thr) / np.maximum(v0 - v1, C.DIVISION_GUARD), 0.0, 1.0)
         h = offs[i - 1] + frac * step
         h = np.where(found & (first > 0), h, np.where(found, 0.0, offs[-1]))
         out.append(h)
@@ -277,7 +277,7 @@ class WoundAxis:
                 return float(self.s_mm[j] + along)
         lo, hi = max(i - 1, 0), min(i + 1, len(self.s_mm) - 1)
         seg = self.axis_uv[hi] - self.axis_uv[lo]
-        t = float(np.clip((uv - self.axis_uv[lo]) @ seg / max(seg @ seg, 1e-12), 0.0, 1.0))
+        t = float(np.clip((uv - self.axis_uv[lo]) @ seg / max(seg @ seg, C.DIVISION_GUARD), 0.0, 1.0))
         return float(self.s_mm[lo] + t * (self.s_mm[hi] - self.s_mm[lo]))
 
 
@@ -293,7 +293,7 @@ def _tip(grid: MetricGrid, thr: float, end: np.ndarray, tangent: np.ndarray) -> 
     i = int(below[0])
     if i == 0:
         return end
-    frac = np.clip((val[i - 1] - thr) / max(val[i - 1] - val[i], 1e-9), 0.0, 1.0)
+    frac = np.clip((val[i - 1] - thr) / max(val[i - 1] - val[i], C.DIVISION_GUARD), 0.0, 1.0)
     return end + (offs[i - 1] + frac * step) * tangent
 
 
@@ -358,15 +358,15 @@ def extract_axis(grid: MetricGrid, thr: float, path: Path) -> WoundAxis:
     elong = (a.max() - a.min()) / max(b.max() - b.min(), grid.cell)
     if elong < C.MIN_WOUND_ELONGATION:
         raise NoWoundError(f"{path}: no wound found (the red region is not elongated: length/width {elong:.1f})")
-    # initial centre line: mid-extent of the mask across the PCA axis, per 0.5 mm bin
-    bins = np.floor((a - a.min()) / 0.5).astype(int)
+    # initial centre line: mid-extent of the mask across the PCA axis, per PCA_BIN_MM bin
+    bins = np.floor((a - a.min()) / C.PCA_BIN_MM).astype(int)
     nb = bins.max() + 1
     bmin = np.full(nb, np.inf)
     bmax = np.full(nb, -np.inf)
     np.minimum.at(bmin, bins, b)
     np.maximum.at(bmax, bins, b)
     ok = np.isfinite(bmin)
-    centres_a = a.min() + 0.5 * (np.arange(nb) + 0.5)
+    centres_a = a.min() + C.PCA_BIN_MM * (np.arange(nb) + 0.5)
     mid_b = 0.5 * (bmin + bmax)
     curve = mean + centres_a[ok, None] * e + mid_b[ok, None] * ep
     # refine: midpoint between the edges along the curve's own normals
@@ -396,11 +396,11 @@ def extract_axis(grid: MetricGrid, thr: float, path: Path) -> WoundAxis:
     interior = cv2.erode(mask * (labels == comp).astype(np.uint8), np.ones((5, 5), np.uint8))
     level = float(np.median(grid.score[interior > 0])) if interior.any() else float(np.median(grid.score[labels == comp]))
     pad = float(np.median(grid.score[labels == 0]))
-    contrast = max(level - pad, 1e-3)
-    half = float(min(C.MAX_HALF_WIDTH_MM, max(hp.max(), hm.max()) + 2.5))
+    contrast = max(level - pad, C.MIN_REDNESS_CONTRAST / 10)
+    half = float(min(C.MAX_HALF_WIDTH_MM, max(hp.max(), hm.max()) + C.SECTION_MARGIN_MM))
     moves = []
     for tip, tangent in ((tip0, t_start), (tip1, t_end)):
-        ds = np.arange(-C.TIP_SEARCH_MM, C.TIP_FIT_SPAN_MM + 3.0, 0.1)
+        ds = np.arange(-C.TIP_SEARCH_MM, C.TIP_FIT_SPAN_MM + C.TIP_SEARCH_MM + 1.0, C.TIP_SECTION_STEP_MM)
         inward = -tangent
         pts = tip[None, :] + ds[:, None] * inward[None, :]
         nn = np.ascontiguousarray(np.broadcast_to(np.array([-inward[1], inward[0]]), pts.shape))
