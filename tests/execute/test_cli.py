@@ -116,3 +116,21 @@ def test_non_empty_out_is_refused(tmp_path, capsys):
 def test_unknown_scenario_is_a_usage_error(tmp_path, capsys):
     code, _, err = _guarded(["execute", "--reproduce", "thesis-admittance", "--scenario", "meteor", "--out", str(tmp_path / "o")], capsys)
     assert code == 2 and "meteor" in err
+
+
+@needs_phantom
+@pytest.mark.slow
+def test_tumor_miss_then_teleoperation(tmp_path, capsys):
+    """Registration error: the track misses the tumour, the supervisor halts, the surgeon
+    switches to teleoperation and the switch is simulated from where the run stopped."""
+    plan = _plan(tmp_path, [(ENTRY_MM, TIP_MM)])
+    out = tmp_path / "run"
+    code, stdout, err = _guarded(["execute", str(plan), "--case", str(PHANTOM), "--scenario", "tumor-miss", "--teleop",
+                                  "--out", str(out), "--json"], capsys)
+    assert code == 0, err
+    res = json.loads(stdout)
+    assert res["final_state"] == "teleoperated" and res["safe"]
+    ex = json.loads((out / "execution.json").read_text())
+    assert [e["event"] for e in ex["events"]][-2:] == ["tumor_miss", "switch_to_teleop"]
+    summary = json.loads((out / "teleop_summary.json").read_text())
+    assert summary["coupling"] == "two-layer" and abs(summary["t_switch_run_s"] - ex["events"][-2]["t_s"]) < 1e-6
