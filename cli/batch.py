@@ -24,7 +24,7 @@ class RichProgress:
     def __init__(self, enabled: bool = True):
         from rich.console import Console
 
-        self.console = Console(stderr=True)
+        self.console = Console(stderr=True, log_path=False)
         self.enabled = enabled and self.console.is_terminal
         self.counts = {"ok": 0, "failed": 0, "blocked": 0, "skipped": 0}
         self.bar = None

@@ -342,6 +342,6 @@ def run_batch(tasks: list[Task], store: Store, *, workers: int | None = None, sc
             if futures:
                 with contextlib.suppress(Exception):
                     client.cancel(list(futures), force=True)
-            progress.message(f"interrupted: {len(futures)} running tasks cancelled, {len(waiting)} not started")
+            progress.message(f"interrupted: {len(futures)} submitted tasks cancelled, {len(waiting)} waiting for their upstream task")
     summary.elapsed_s = time.perf_counter() - t_start
     return summary

@@ -140,33 +140,108 @@ def _upstream_plan(inp: TaskInput):
     return CryoPlan.model_validate_json(inp.upstream("plan.json"))
 
 
-def run_bioheat(inp: TaskInput) -> StageOutput:
-    """Check the upstream plan with ``bioheat.check.check_plan``."""
-    from bioheat.check import check_plan
+BIOHEAT_PARAMS = {"spacing_mm": 0.5, "margin_mm": 20.0, "lethal_c": -20.0,
+                  "protocol": "freeze:10m,thaw:5m,freeze:10m", "probe_c": -145.0, "scheme": "rkl2"}
+"""Parameters of the bioheat stage (``--param bioheat.<name>=...``) and their defaults, as ``isur bioheat run``."""
+BIOHEAT_KEEP = ("bioheat.json", "bioheat.png")
+"""Files of ``bioheat.outputs.write_outputs`` kept as artifacts (the NIfTI field and the isotherm
+surfaces are megabytes per case; ``isur bioheat run`` on one case writes them)."""
 
+
+class StageParameterError(ValueError):
+    exit_code = 2
+
+
+def run_bioheat(inp: TaskInput) -> StageOutput:
+    """Simulate the upstream plan's freeze with ``bioheat.check.check_plan``.
+
+    Status ``check-failed`` when part of the tumour stays above the lethal isotherm (as
+    ``isur bioheat run`` exits 4). Metrics: the check's (tumour fraction below the lethal isotherm,
+    margin, healthy volume frozen and lethal per structure, ...). Artifacts: ``bioheat.json``, ``bioheat.png``.
+    """
+    import tempfile
+    from pathlib import Path
+
+    from bioheat.check import check_plan
+    from bioheat.outputs import write_outputs
+    from bioheat.probes import Protocol
+
+    unknown = sorted(set(inp.params) - set(BIOHEAT_PARAMS))
+    if unknown:
+        raise StageParameterError(f"--param bioheat.{unknown[0]}: unknown bioheat parameter "
+                                  f"(known: {', '.join(sorted(BIOHEAT_PARAMS))})")
+    p = {**BIOHEAT_PARAMS, **inp.params}
     case, anatomy = _load(inp)
     plan = _upstream_plan(inp)
-    result = check_plan(case, plan, **dict(inp.params))
-    return _generic_output(result)
+    result = check_plan(case, anatomy, plan, spacing_m=float(p["spacing_mm"]) * 1e-3, margin_m=float(p["margin_mm"]) * 1e-3,
+                        protocol=Protocol.parse(str(p["protocol"]), float(p["probe_c"])),
+                        lethal_isotherm_c=float(p["lethal_c"]), scheme=str(p["scheme"]))
+    with tempfile.TemporaryDirectory(prefix="isur-batch-bioheat-") as tmp:
+        report = write_outputs(result, Path(tmp), case_id=case.case_id, plan_file="plan.json",
+                               n_probes=len(plan.needles), figure=True)
+        artifacts = {n: (Path(tmp) / n).read_bytes() for n in BIOHEAT_KEEP if (Path(tmp) / n).exists()}
+    metrics = dict(result.metrics)
+    metrics.update(steps=result.steps, rhs_evaluations=result.rhs_evaluations, grid_voxels=int(result.grid.size))
+    status = "ok" if report.passed else "check-failed"
+    note = "" if report.passed else (f"{100 * (1 - metrics['tumor_fraction_lethal']):.2f}% of the tumour stays above "
+                                     f"{p['lethal_c']:g} C")
+    return StageOutput(status, metrics, artifacts, figure="bioheat.png" if "bioheat.png" in artifacts else None,
+                       note=note)
+
+
+EXECUTE_PARAMS = {"scenario": "nominal"}
+"""Parameters of the execute stage (``--param execute.<name>=...``), as ``isur execute``."""
+EXECUTE_KEEP_SUFFIXES = (".json", ".png")
+"""Files of an execution kept as artifacts: execution.json and the figures (run.mcap is the full
+log, megabytes per run; ``isur execute`` on one case writes it)."""
 
 
 def run_execute(inp: TaskInput) -> StageOutput:
-    """Execute the upstream plan on the simulated robot (``execute.run``)."""
-    from execute import run as execute_run
+    """Execute the upstream plan on the simulated robot (``execute.runner.execute_plan``).
 
-    case, anatomy = _load(inp)
-    plan = _upstream_plan(inp)
-    result = execute_run(case, plan, seed=inp.seed, **dict(inp.params))
-    return _generic_output(result)
+    Status ``check-failed`` when the run did not end in a safe state or a needle missed its
+    target. Metrics: per-state maximum tracking error (mm), tank minimum and whether it stayed
+    above epsilon, the energy balance residual, needles reached / in the tumour, the largest
+    tip error, the nearest obstacle distance. Artifacts: ``execution.json`` and the figures.
+    """
+    import tempfile
+    from pathlib import Path
 
+    from execute.runner import execute_plan
 
-def _generic_output(result) -> StageOutput:
-    metrics = dict(getattr(result, "metrics", {}) or {})
-    violations = list(getattr(result, "violations", []) or [])
-    metrics["n_violations"] = len(violations)
-    metrics["violations"] = "; ".join(map(str, violations))
-    ok = getattr(result, "ok", not violations)
-    return StageOutput("ok" if ok else "check-failed", metrics, note="; ".join(map(str, violations)))
+    unknown = sorted(set(inp.params) - set(EXECUTE_PARAMS))
+    if unknown:
+        raise StageParameterError(f"--param execute.{unknown[0]}: unknown execute parameter "
+                                  f"(known: {', '.join(sorted(EXECUTE_PARAMS))})")
+    p = {**EXECUTE_PARAMS, **inp.params}
+    with tempfile.TemporaryDirectory(prefix="isur-batch-execute-") as tmp:
+        plan_file = Path(tmp) / "plan.json"
+        plan_file.write_bytes(inp.upstream("plan.json"))
+        out = Path(tmp) / "out"
+        out.mkdir()
+        ex = execute_plan(plan_file, inp.case_dir, out, scenario=str(p["scenario"]), seed=inp.seed)
+        artifacts = {f.name: f.read_bytes() for f in sorted(out.iterdir())
+                     if f.is_file() and f.suffix in EXECUTE_KEEP_SUFFIXES}
+    tips = [n.tip_error_mm for n in ex.needles if n.tip_error_mm is not None]
+    errors = dict(ex.tracking_error_max_mm)
+    metrics = {
+        "tracking_error_max_mm": errors, "max_tracking_error_mm": max(errors.values()) if errors else None,
+        "tank_min_j": ex.tank.min_j, "tank_final_j": ex.tank.final_j, "tank_never_below_epsilon": ex.tank.never_below_epsilon,
+        "energy_residual_j": ex.energy_balance.residual_j, "safe": ex.safe, "final_state": ex.final_state,
+        "sim_time_s": ex.sim_time_s, "wall_time_s": ex.wall_time_s, "n_needles": len(ex.needles),
+        "needles_reached": sum(n.reached for n in ex.needles),
+        "needles_in_tumor": sum(bool(n.in_tumor) for n in ex.needles),
+        "max_tip_error_mm": max(tips) if tips else None, "punctures": len(ex.punctures),
+        "min_obstacle_distance_mm": ex.min_obstacle_distance_mm, "nearest_obstacle": ex.nearest_obstacle,
+    }
+    problems = []
+    if not ex.safe:
+        problems.append(f"ended unsafe in {ex.final_state}" + (f" ({ex.reason})" if ex.reason else ""))
+    if metrics["needles_reached"] < len(ex.needles):
+        problems.append(f"{len(ex.needles) - metrics['needles_reached']} of {len(ex.needles)} needles not reached")
+    figure = next((n for n in artifacts if n.endswith(".png")), None)
+    return StageOutput("ok" if not problems else "check-failed", metrics, artifacts, figure=figure,
+                       note="; ".join(problems))
 
 
 def _jsonable(obj):

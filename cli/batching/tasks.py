@@ -103,16 +103,18 @@ def registry() -> dict[str, StageAdapter]:
         ),
         "bioheat": StageAdapter(
             "bioheat", "cli.batching.stages:run_bioheat", ("cryoplan", "bioheat"), needs="plan", uses_planner=True,
-            headline=("lethal_coverage", "healthy_frozen_ml", "n_violations"),
-            worst=(("lethal_coverage", "min"),),
+            headline=("tumor_fraction_lethal", "margin_mm", "healthy_lethal_ml.total", "healthy_lethal_beyond_shell_ml",
+                      "healthy_frozen_ml.total", "runtime_s"),
+            worst=(("tumor_fraction_lethal", "min"), ("margin_mm", "min")),
             description="check the plan with the bioheat simulation (bioheat.check)",
         ),
         "execute": StageAdapter(
             "execute", "cli.batching.stages:run_execute", ("cryoplan", "sutureplan", "execute"), needs="plan",
             uses_planner=True,
-            headline=("max_tracking_error_m", "tank_min_j", "n_violations"),
-            worst=(("max_tracking_error_m", "max"),),
-            description="execute the plan on the simulated robot (execute)",
+            headline=("max_tracking_error_mm", "tank_min_j", "max_tip_error_mm", "needles_reached",
+                      "min_obstacle_distance_mm", "energy_residual_j"),
+            worst=(("max_tracking_error_mm", "max"), ("tank_min_j", "min")),
+            description="execute the plan on the simulated robot under admittance control (execute.runner)",
         ),
     }
 

@@ -45,12 +45,21 @@ def test_validate_then_plan_two_planners_into_one_store(tmp_path):
         assert row["metric.target_volume_ml"] == pytest.approx(math.pi / 6 * d ** 3 / 1e3, rel=0.045)
         assert row["metric.all_watertight"] is True or row["metric.all_watertight"] == 1.0
 
-    # planning stage, both planners, on one case, into the same store
-    second = isur(str(PHANTOMS / CASES[0]), "--out", str(out), "--stages", "plan", "--planner", "thesis",
-                  "--planner", "baseline", "--workers", "2")
-    assert second["ran"] == 2 and second["skipped"] == 0
+    # planning and a (short, coarse) bioheat check, both planners, on one case, into the same store
+    second = isur(str(PHANTOMS / CASES[0]), "--out", str(out), "--stages", "bioheat", "--planner", "thesis",
+                  "--planner", "baseline", "--workers", "2", "--param", "bioheat.spacing_mm=2",
+                  "--param", "bioheat.protocol=freeze:1m")
+    assert second["ran"] + second["blocked"] == 4 and second["skipped"] == 0
     df = pd.read_parquet(out / "results.parquet")
-    assert len(df) == 4 and df["key"].is_unique
+    assert len(df) == 6 and df["key"].is_unique
+    heat = df[df.stage == "bioheat"]
+    for _, row in heat.iterrows():
+        if row["status"] != "blocked":
+            assert json.loads(row["params"]) == {"spacing_mm": 2, "protocol": "freeze:1m"}
+            assert row["param_set"] == "bioheat.protocol=freeze:1m bioheat.spacing_mm=2"
+            assert (row["status"] == "ok") == (row["metric.tumor_fraction_lethal"] >= 1.0)
+            assert row["upstream"] in set(df[df.stage == "plan"]["key"])
+    df = df[df.stage != "bioheat"]
     plans = df[df.stage == "plan"].set_index("planner")
     assert set(plans.index) == {"thesis", "baseline"}
     from cryoplan.plan import load_plan
@@ -65,7 +74,7 @@ def test_validate_then_plan_two_planners_into_one_store(tmp_path):
             assert (out / row["figure"]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert row["param_set"] == "default" and row["code_version"].startswith("0")
     html = (out / "report.html").read_text()
-    assert "Stage <code>validate</code>" in html and "Stage <code>plan</code>" in html
+    assert all(f"Stage <code>{s}</code>" in html for s in ("validate", "plan", "bioheat"))
     assert "thesis / default vs baseline / default" in html
     assert "data:image/png;base64," in html
 
@@ -80,4 +89,4 @@ def test_validate_then_plan_two_planners_into_one_store(tmp_path):
         assert (third["ran"], third["skipped"]) == (0, 2)
     else:
         assert (third["ran"], third["skipped"]) == (2, 0) and len(versions) == 2
-        assert len(pd.read_parquet(out / "results.parquet")) == 4  # the newest record per task
+        assert len(pd.read_parquet(out / "results.parquet")) == 6  # the newest record per task
