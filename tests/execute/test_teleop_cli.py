@@ -54,9 +54,9 @@ def test_bad_suture_plan_one_line_no_output(tmp_path, capsys):
     assert err.startswith("isur: error:") and str(bad) in err and len(err.strip().splitlines()) == 1
 
 
-def test_needle_coupling_on_a_suture_plan_is_refused(plan_file, tmp_path, capsys):
-    code = _main(["execute", str(plan_file), "--teleop", "pd", "--out", str(tmp_path / "x")])
-    assert code == 2 and "needle plans" in capsys.readouterr().err
+def test_reproduce_needs_no_plan_and_refuses_both(plan_file, tmp_path, capsys):
+    code = _main(["execute", str(plan_file), "--reproduce", "thesis-switch", "--out", str(tmp_path / "x")])
+    assert code == 2 and "not both" in capsys.readouterr().err
 
 
 @pytest.mark.slow
