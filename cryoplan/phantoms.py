@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -268,7 +268,6 @@ class PhantomSpec:
     grid_holes: int = GRID_HOLES
     grid_u: tuple[float, float, float] = (1.0, 0.0, 0.0)
     with_vessels: bool = False
-    extra: dict = field(default_factory=dict)
 
 
 THESIS_T1_XZ_MM = (90.0, -26.0)
