@@ -109,6 +109,23 @@ def quat_from_dir(u: np.ndarray) -> np.ndarray:
     return np.array([cy * cp, -sy * sp, cy * sp, sy * cp])
 
 
+def quat_from_matrix(r: np.ndarray) -> tuple[float, float, float, float]:
+    """(w, x, y, z) of a rotation matrix (Shepperd's method)."""
+    t = float(np.trace(r))
+    if t > 0:
+        s = 2.0 * math.sqrt(1.0 + t)
+        return (0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s)
+    i = int(np.argmax(np.diag(r)))
+    j, k = (i + 1) % 3, (i + 2) % 3
+    s = 2.0 * math.sqrt(1.0 + r[i, i] - r[j, j] - r[k, k])
+    q = [0.0, 0.0, 0.0, 0.0]
+    q[0] = (r[k, j] - r[j, k]) / s
+    q[1 + i] = 0.25 * s
+    q[1 + j] = (r[j, i] + r[i, j]) / s
+    q[1 + k] = (r[k, i] + r[i, k]) / s
+    return tuple(float(v) for v in q)
+
+
 def wrist_angles(u) -> tuple[float, float]:
     ux, uy, uz = float(u[0]), float(u[1]), float(u[2])
     pitch = math.atan2(math.hypot(ux, uy), -uz)
@@ -170,6 +187,7 @@ class AdmittanceLoop:
     contact_offset_m: float = 0.002  # contact move stops this far before the skin (then penetrate)
     plan_path: Callable | None = None  # (start_pos, start_dir, goal_pos, goal_dir) -> waypoints or None
     distance_fn: Callable | None = None  # (tip_m, shaft_points_m) -> (name, distance_m, clearance_m)
+    configure: Callable[[str], None] | None = None  # per-state reconfiguration (planner obstacles, distances)
     scenario: Scenario = field(default_factory=Scenario)
     mon: Limits_ = field(default_factory=Limits_)
     sensor_noise_n: float = 0.01  # ATI Nano17 class, 1 sigma
@@ -294,6 +312,8 @@ class AdmittanceLoop:
     def _enter(self, state, event):
         """What each state means for the robot (the chart itself is data)."""
         self._set_stiffness(state)
+        if self.configure is not None:
+            self.configure(state)
         site = self._current()
         task = site.task
         if state == "move_to_needle_change":
@@ -493,7 +513,10 @@ class AdmittanceLoop:
             if self.k % (LOG_EVERY * 4) != 0:
                 return
             q = quat_from_dir(self.u_d)
-            m.write("/tool/pose", t_ns, {"timestamp": stamp(t_ns), "frame_id": "robot_base", "pose": {"position": dict(zip("xyz", tip.tolist())), "orientation": {"w": q[0], "x": q[1], "y": q[2], "z": q[3]}}})
+            pos = dict(zip("xyz", tip.tolist()))
+            rot = {"w": q[0], "x": q[1], "y": q[2], "z": q[3]}
+            m.write("/tool/pose", t_ns, {"timestamp": stamp(t_ns), "frame_id": "robot_base", "pose": {"position": pos, "orientation": rot}})
+            m.write("/tf", t_ns, {"timestamp": stamp(t_ns), "parent_frame_id": "robot_base", "child_frame_id": "needle_tip", "translation": pos, "rotation": rot})
             if self.k % (LOG_EVERY * 10) == 0:
                 name, dist = getattr(self, "_last_dist", (None, math.inf))
                 layer = self._current().stack.layers[max(self.tstate.n_punctured - 1, 0)].name if self.tstate.n_punctured else "outside"

@@ -242,6 +242,7 @@ def execute_plan(plan_path, case_path, out: Path, scenario: str = "nominal", see
             needle_change_m=world.needle_change_m,
             plan_path=plan_path_fn,
             distance_fn=world.distance_fn,
+            configure=world.configure_for_state,
             teleop_on_miss=teleop is not None,
         )
         loop.run(max_s=120.0 + 60.0 * len(world.sites))
@@ -292,3 +293,9 @@ def _write_scene(mlog, world) -> None:
             }],
         })
     mlog.write("/scene", 0, {"deletions": [], "entities": entities})
+    r = world.robot_from_patient
+    from execute.loop import quat_from_matrix
+
+    qw, qx, qy, qz = quat_from_matrix(r[:3, :3])
+    mlog.write("/tf", 0, {"timestamp": stamp(0), "parent_frame_id": "robot_base", "child_frame_id": "patient_ras",
+                          "translation": dict(zip("xyz", r[:3, 3].tolist())), "rotation": {"w": qw, "x": qx, "y": qy, "z": qz}})

@@ -36,6 +36,15 @@ class World:
     probe_arm_m: tuple[np.ndarray, np.ndarray]
     home_m: np.ndarray
     needle_change_m: np.ndarray
+    robot_from_patient: np.ndarray
+
+    def configure_for_state(self, state: str) -> None:
+        """The supervisor's run-time reconfiguration of the planner (thesis sec. 4.3.2): wide
+        berth around the body in free motion, closer for the approach to the skin."""
+        if state == "move_to_needle_change":
+            self.planner.set_min_distance("skin", 0.02)
+        elif state == "approach":
+            self.planner.set_min_distance("skin", 0.005)
 
     def distance_fn(self, tip_m, back_m):
         """(name, distance_m, clearance_m) of the forbidden structure nearest the needle shaft
@@ -146,4 +155,4 @@ def build_world(case, anatomy, plan, registration_error=None, seed: int = 0) -> 
     planner = MotionPlanner(obstacles, (tuple(lo), tuple(hi)), seed=seed)
     forbidden = [o for o in obstacles if o.kind == "forbidden"]
     clearance = {n: cl for n, (_m, role, _c, cl) in meshes.items() if role == "forbidden"}
-    return World(meshes, sites, planner, forbidden, clearance, probe_center, probe_arm, home, change)
+    return World(meshes, sites, planner, forbidden, clearance, probe_center, probe_arm, home, change, r_from_p)

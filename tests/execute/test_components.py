@@ -1,0 +1,117 @@
+"""Components against outside truth: tissue figures of REFERENCES.md, analytic trapezoids,
+rotations, planner validity, the integer sub-step rule."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from execute import tissue as tis
+from execute.loop import dirs_from_quats, quat_from_dir, quat_from_matrix
+from execute.registration import rigid, transform_points
+from execute.trajectory import Limits, from_waypoints, trapezoid_duration
+
+
+def test_skin_ruptures_at_the_published_peak_force():
+    # J Endourol 2016: skin puncture peak 2.75-2.80 N in renal access
+    stack = tis.TissueStack((tis.SKIN, tis.FAT))
+    state, peak, depth = tis.TissueState(), 0.0, 0.0
+    while state.n_punctured == 0:
+        depth += 1e-5
+        f, state = tis.axial_force(stack, state, depth, 0.005)
+        if state.n_punctured == 0:
+            peak = max(peak, -f)
+    assert 2.70 <= peak <= 2.80
+    assert state.punctures[0] == pytest.approx(depth)
+
+
+def test_force_grows_with_depth_at_the_published_slope_after_puncture():
+    # 0.35-0.59 N/cm after the puncture: shaft friction per length in the skin layer
+    thick_skin = tis.Layer("skin", 0.05, 350.0, 2.0e4, 2.78, 0.4, 47.0, 0.0)
+    stack = tis.TissueStack((thick_skin,))
+    state = tis.TissueState(n_punctured=1, max_depth_m=0.0)
+    f1, state = tis.axial_force(stack, state, 0.01, 0.005)
+    f2, state = tis.axial_force(stack, state, 0.02, 0.005)
+    slope_n_per_cm = -(f2 - f1) / 1.0
+    assert 0.35 <= slope_n_per_cm <= 0.59
+
+
+def test_friction_opposes_motion_and_cutting_only_when_advancing():
+    stack = tis.TissueStack((tis.SKIN, tis.FAT))
+    state = tis.TissueState(n_punctured=2, max_depth_m=0.01)
+    f_in, _ = tis.axial_force(stack, state, 0.01, +0.005)
+    f_out, _ = tis.axial_force(stack, state, 0.009, -0.005)
+    assert f_in < 0 < f_out
+    assert -f_in > f_out  # the cutting force adds only while inserting
+
+
+@given(st.floats(0.001, 0.5), st.floats(0.001, 0.2), st.floats(0.01, 1.0))
+@settings(max_examples=60, deadline=None)
+def test_trapezoid_meets_limits_and_analytic_duration(length, vmax, amax):
+    lim = Limits(vmax, amax)
+    T = trapezoid_duration(length, lim)
+    expected = 2 * math.sqrt(length / amax) if length <= vmax**2 / amax else length / vmax + vmax / amax
+    assert T == pytest.approx(expected)
+    tr = from_waypoints([[0, 0, 0], [length, 0, 0]], 1e-3, lim)
+    assert np.abs(tr.vel_m_per_s).max() <= vmax * (1 + 1e-3) + 1e-12
+    assert np.abs(tr.acc_m_per_s2).max() <= amax * (1 + 1e-3) + 1e-12
+    assert tr.pos_m[-1] == pytest.approx([length, 0, 0], abs=1e-9)
+    # positions integrate the velocities (trapezoid rule, to O(dt^2))
+    integ = np.cumsum(0.5 * (tr.vel_m_per_s[1:, 0] + tr.vel_m_per_s[:-1, 0])) * 1e-3
+    assert np.abs(integ - tr.pos_m[1:, 0]).max() < 2e-6 + 1e-3 * vmax
+
+
+@given(st.lists(st.floats(-3.0, 3.0), min_size=3, max_size=3))
+@settings(max_examples=60, deadline=None)
+def test_quaternions_round_trip(rv):
+    r = rigid((0, 0, 0), rv)[:3, :3]
+    w, x, y, z = quat_from_matrix(r)
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    assert np.abs(R - r).max() < 1e-9
+    u = r[:, 0]
+    assert np.abs(dirs_from_quats(quat_from_dir(u)[None])[0] - u).max() < 1e-9
+
+
+def test_registration_round_trip():
+    a_from_b = rigid((0.1, -0.2, 0.3), (0.2, 0.4, -0.1))
+    p = np.array([[0.01, 0.02, 0.03], [1.0, 2.0, 3.0]])
+    back = transform_points(np.linalg.inv(a_from_b), transform_points(a_from_b, p))
+    assert np.abs(back - p).max() < 1e-12
+
+
+def test_control_period_must_be_an_integer_number_of_physics_steps():
+    from execute.scene import isur_scene
+    from execute.sim import Physics
+
+    assert Physics.from_xml(isur_scene(5e-4), 1e-3).substeps == 2
+    with pytest.raises(ValueError, match="integer multiple"):
+        Physics.from_xml(isur_scene(3e-4), 1e-3)
+
+
+def test_planner_avoids_obstacles_and_obeys_runtime_flags():
+    from execute.motion_planner import MotionPlanner, box_obstacle
+
+    wall = box_obstacle("wall", "obstacle", (0.0, 0.0, 0.25), (0.3, 0.01, 0.3))
+    body = box_obstacle("body", "skin", (0.0, 0.0, -0.1), (0.3, 0.3, 0.1))
+    mp = MotionPlanner([wall, body], ((-0.5, -0.5, -0.2), (0.5, 0.5, 0.9)))
+    start, goal, down = np.array([0.0, -0.15, 0.3]), np.array([0.0, 0.15, 0.05]), np.array([0.0, 0.0, -1.0])
+    path = mp.plan(start, down, goal, down, time_limit_s=5.0)
+    assert path is not None
+    pts, dirs = path
+    assert np.allclose(pts[0], start) and np.allclose(pts[-1], goal)
+    # every point of every edge keeps the minimum distances (checked densely here, independently of OMPL)
+    for a, b, ua, ub in zip(pts[:-1], pts[1:], dirs[:-1], dirs[1:]):
+        for s in np.linspace(0, 1, 50):
+            u = (1 - s) * ua + s * ub
+            assert mp.clearance(a + s * (b - a), u / np.linalg.norm(u))[1] > -2e-3
+    assert not mp.valid(np.array([0.0, 0.0, 0.3]), down)  # inside the wall
+    mp.enable("wall", False)
+    assert mp.valid(np.array([0.0, 0.0, 0.3]), down)
+    mp.set_min_distance("skin", 0.1)
+    assert not mp.valid(goal, down)  # 5 cm above the body is now too close
