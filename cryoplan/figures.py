@@ -112,7 +112,14 @@ def render_overview(path: Path, case, anatomy, plan, title: str | None = None) -
     tri(tumor, COLORS["tumor"], 0.8)
     for s, m in others:
         if s.role == "forbidden":
-            mm = m.slice_plane(lo, [1, 0, 0]).slice_plane(hi, [-1, 0, 0]) if len(m.faces) else m
+            mm = m
+            for k in range(3):  # crop to the view box
+                if len(mm.faces):
+                    n = np.zeros(3)
+                    n[k] = 1.0
+                    mm = mm.slice_plane(lo, n)
+                if len(mm.faces):
+                    mm = mm.slice_plane(hi, -n)
             if len(mm.faces):
                 tri(mm, COLORS["forbidden"], 0.3)
     if plan is not None and plan.needles:
@@ -122,6 +129,10 @@ def render_overview(path: Path, case, anatomy, plan, title: str | None = None) -
         for e, t in zip(entries, tips):
             ax.plot(*np.stack([e, t]).T, color=COLORS["needle"], lw=1.2)
     ax.scatter(holes[:, 0], holes[:, 1], holes[:, 2], s=1, color="#2ca02c")
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_zlim(lo[2], hi[2])
+    ax.set_box_aspect(hi - lo)
     ax.set_xlabel("R (mm)")
     ax.set_ylabel("A (mm)")
     ax.set_zlabel("S (mm)")
