@@ -559,6 +559,7 @@ def import_kits(src: Path, out_dir: Path, min_volume_ml: float = MIN_TUMOR_VOLUM
     ``failed`` in the manifest and the import goes on.
     """
     from cryoplan.case import generator_stamp
+    from cryoplan.manifests import KitsManifest, manifest_text
 
     entries, skipped, failed = [], [], []
     for case_dir in (find_cases(src) if case_dirs is None else case_dirs):
@@ -576,16 +577,14 @@ def import_kits(src: Path, out_dir: Path, min_volume_ml: float = MIN_TUMOR_VOLUM
         skipped.extend(small)
         if progress is not None:
             progress(1, case_dir.name)
-    manifest = {
-        "schema_version": 1,
-        "kind": "cryo_kits_import",
-        "generator": {**generator_stamp().model_dump(), "module": __name__},
-        "source": str(src),
-        "min_tumor_volume_ml": min_volume_ml,
-        "connectivity": CONNECTIVITY,
-        "cases": entries,
-        "skipped_components": skipped,
-        "failed": failed,
-    }
-    (Path(out_dir) / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
-    return manifest
+    manifest = KitsManifest(
+        generator={**generator_stamp().model_dump(), "module": __name__},
+        source=str(src),
+        min_tumor_volume_ml=min_volume_ml,
+        connectivity=CONNECTIVITY,
+        cases=entries,
+        skipped_components=skipped,
+        failed=failed,
+    )
+    (Path(out_dir) / "manifest.json").write_text(manifest_text(manifest))
+    return manifest.model_dump(mode="json")

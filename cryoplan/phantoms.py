@@ -460,20 +460,19 @@ def write_case(pc: PhantomCase, case_dir: Path) -> None:
 def write_phantoms(out_dir: Path, case_ids: list[str] | None = None, progress=None) -> dict:
     """Generate every phantom case into ``out_dir`` (which must exist) and return the manifest."""
     from cryoplan.case import generator_stamp
+    from cryoplan.manifests import PhantomManifest, manifest_text
 
     cases = build_cases(case_ids)
     for pc in cases:
         write_case(pc, Path(out_dir) / pc.spec.case_id)
         if progress is not None:
             progress(1, pc.spec.case_id)
-    manifest = {
-        "schema_version": 1,
-        "kind": "cryo_phantoms",
-        "generator": {**generator_stamp().model_dump(), "module": GENERATOR_NAME},
-        "frame": "RAS, mm; patient prone, posterior skin is the box face y = %g mm" % BOX_MIN_MM[1],
-        "expected_feasible_means": "some straight needle from an insertion-grid hole reaches the tumour while keeping "
-                                   "every forbidden structure's clearance (false: no hole reaches any tumour point)",
-        "cases": [manifest_entry(pc) for pc in cases],
-    }
-    (Path(out_dir) / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
-    return manifest
+    manifest = PhantomManifest(
+        generator={**generator_stamp().model_dump(), "module": GENERATOR_NAME},
+        frame="RAS, mm; patient prone, posterior skin is the box face y = %g mm" % BOX_MIN_MM[1],
+        expected_feasible_means="some straight needle from an insertion-grid hole reaches the tumour while keeping "
+                                "every forbidden structure's clearance (false: no hole reaches any tumour point)",
+        cases=[manifest_entry(pc) for pc in cases],
+    )
+    (Path(out_dir) / MANIFEST_NAME).write_text(manifest_text(manifest))
+    return manifest.model_dump(mode="json")

@@ -121,6 +121,9 @@ def test_pooled_nothing_and_crops_keep_world_positions():
 
 def test_one_case_per_tumour_component_with_specks_skipped(synthetic_import):
     out, manifest, truth = synthetic_import
+    from cryoplan.manifests import KitsManifest
+
+    KitsManifest.model_validate(json.loads((out / "manifest.json").read_text()))
     # components are numbered by their first voxel (C order) among all tumour components, kept or not
     kept = [(c["source_case"], c["component"]) for c in manifest["cases"]]
     skipped = [(s["source_case"], s["component"]) for s in manifest["skipped_components"]]
