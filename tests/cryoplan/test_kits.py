@@ -315,3 +315,16 @@ def test_real_kits_cases_import_and_validate(tmp_path):
         assert 0.5 * size_mm < max(c["tumor_extent_mm"]) < 1.6 * size_mm
         assert anatomy.by_name("kidney").volume_m3 * 1e6 > 50  # an adult kidney, not a fragment
         assert all(len(s.mesh.faces) <= kits.KIDNEY_FACES for s in anatomy.structures)
+
+
+def test_import_is_deterministic(synthetic_src, synthetic_import, tmp_path):
+    src, _, _ = synthetic_src
+    out, _, _ = synthetic_import
+    again = tmp_path / "again"
+    again.mkdir()
+    one = tmp_path / "src"
+    one.mkdir()
+    (one / "case_00002").symlink_to(src / "case_00002")
+    kits.import_kits(one, again)
+    for stl in sorted((out / "kits19_00002_t1" / "meshes").glob("*.stl")):
+        assert (again / "kits19_00002_t1" / "meshes" / stl.name).read_bytes() == stl.read_bytes(), stl.name
