@@ -373,14 +373,14 @@ def run_switch_experiment(coupling: str = "two-layer", params: SwitchParams | No
     sca = {name: np.zeros(n) for name in ("alpha", "tm", "ts", "storage", "work", "resid", "inj")}
     arr["goal"][:] = np.nan
 
-    def storage() -> float:
+    def storage(coupled: bool) -> float:
+        """(2.58) for the two-layer scheme; kinetic + coupling spring energy for the baselines."""
         h = 0.5 * p.master.mass_kg * float(v_m @ v_m) + 0.5 * p.slave.mass_kg * float(v_s @ v_s)
         if two_layer:
             return h + tank_m.energy_j + tank_s.energy_j
-        rest = offset if coupling == "rest-length" else np.zeros(3)
-        if t < p.t_switch_s:
+        if not coupled:
             return h
-        d = x_m - x_s - rest
+        d = x_m - x_s - (offset if coupling == "rest-length" else 0.0)
         return h + 0.5 * kc * float(d @ d)
 
     for k in range(n):
@@ -411,7 +411,7 @@ def run_switch_experiment(coupling: str = "two-layer", params: SwitchParams | No
         if not active:  # before the switch the operator rests the hand where it is
             f_h = p.operator.stiffness_n_per_m * (x_m0 - x_m) - p.operator.damping_n_s_per_m * v_m
         f_e = _tissue_force(p.tissue, tissue, x_s, v_s)
-        s0 = storage()
+        s0 = storage(active)
 
         # -- passivity layer (two-layer) or direct application (baselines)
         if two_layer:
@@ -462,8 +462,7 @@ def run_switch_experiment(coupling: str = "two-layer", params: SwitchParams | No
         sca["tm"][k], sca["ts"][k] = (tank_m.energy_j, tank_s.energy_j) if two_layer else (math.nan, math.nan)
         sca["inj"][k] = inj_m + inj_s
         x_m, v_m, x_s, v_s = x_m + dx_m, v_m1, x_s + dx_s, v_s1
-        t = (k + 1) * dt
-        s1 = storage()
+        s1 = storage(k + 1 >= k_sw)
         sca["storage"][k], sca["work"][k], sca["resid"][k] = s0, work, s1 - s0 - work
 
     events = [{"t_s": p.t_switch_s, "action": "stop", "component": c} for c in COMPONENTS_STOPPED]
