@@ -88,6 +88,8 @@ def admittance_step(
     kv = stiffness_v_n_per_m.tolist() if isinstance(stiffness_v_n_per_m, np.ndarray) else stiffness_v_n_per_m
     n = len(e0)
     hh = 0.5 * h * h
+    if n == 3 and tank_params.enabled:
+        return _step3(e0, v0, f, kv, lam, d, kc, h, hh, tank, tank_params)
     # trapezoidal step with K_c + K_v: mid-step velocity in closed form, per axis
     vm = [
         (2.0 * lam[i] * v0[i] + h * (f[i] - (kc[i] + kv[i]) * e0[i])) / (2.0 * lam[i] + h * d[i] + hh * (kc[i] + kv[i]))
@@ -106,6 +108,33 @@ def admittance_step(
     new = AdmittanceState(tuple([e0[i] + h * vm[i] for i in range(n)]), tuple([2.0 * vm[i] - v0[i] for i in range(n)]))
     new_tank = tank_step(tank, tank_params, dissipated, paid) if tank_params.enabled else tank
     return new, new_tank, StepInfo(tuple(w), applied, dissipated, paid, supplied)
+
+
+def _step3(e0, v0, f, kv, lam, d, kc, h, hh, tank, tank_params):
+    """The same step unrolled for three axes (the 1 kHz loop's case; identical arithmetic)."""
+    k0, k1, k2 = kc[0] + kv[0], kc[1] + kv[1], kc[2] + kv[2]
+    v0m = (2.0 * lam[0] * v0[0] + h * (f[0] - k0 * e0[0])) / (2.0 * lam[0] + h * d[0] + hh * k0)
+    v1m = (2.0 * lam[1] * v0[1] + h * (f[1] - k1 * e0[1])) / (2.0 * lam[1] + h * d[1] + hh * k1)
+    v2m = (2.0 * lam[2] * v0[2] + h * (f[2] - k2 * e0[2])) / (2.0 * lam[2] + h * d[2] + hh * k2)
+    w0 = -kv[0] * (e0[0] + 0.5 * h * v0m)
+    w1 = -kv[1] * (e0[1] + 0.5 * h * v1m)
+    w2 = -kv[2] * (e0[2] + 0.5 * h * v2m)
+    paid = h * (w0 * v0m + w1 * v1m + w2 * v2m)
+    applied = True
+    if not tank_can_pay(tank, tank_params, paid):
+        k0, k1, k2 = kc
+        v0m = (2.0 * lam[0] * v0[0] + h * (f[0] - k0 * e0[0])) / (2.0 * lam[0] + h * d[0] + hh * k0)
+        v1m = (2.0 * lam[1] * v0[1] + h * (f[1] - k1 * e0[1])) / (2.0 * lam[1] + h * d[1] + hh * k1)
+        v2m = (2.0 * lam[2] * v0[2] + h * (f[2] - k2 * e0[2])) / (2.0 * lam[2] + h * d[2] + hh * k2)
+        w0 = w1 = w2 = 0.0
+        paid = 0.0
+        applied = False
+    dissipated = h * (d[0] * v0m * v0m + d[1] * v1m * v1m + d[2] * v2m * v2m)
+    supplied = h * (f[0] * v0m + f[1] * v1m + f[2] * v2m)
+    new = AdmittanceState(
+        (e0[0] + h * v0m, e0[1] + h * v1m, e0[2] + h * v2m), (2.0 * v0m - v0[0], 2.0 * v1m - v0[1], 2.0 * v2m - v0[2])
+    )
+    return new, tank_step(tank, tank_params, dissipated, paid), StepInfo((w0, w1, w2), applied, dissipated, paid, supplied)
 
 
 def storage_j(

@@ -34,6 +34,7 @@ from execute.trajectory import Limits, Trajectory, from_waypoints, hold
 log = logging.getLogger(__name__)
 
 LOG_EVERY = 10  # log and record at 100 Hz (control stays at 1 kHz)
+_HALTED = frozenset(("exception", "done", "aborted"))
 TISSUE_ZONE_M = 0.01
 WRIST_SPEED_RAD_PER_S = 0.5  # the wrist turns the needle at most this fast  # the tissue model acts only when the tip is this close to the planned line
 G = 9.81
@@ -226,27 +227,31 @@ class AdmittanceLoop:
         self.tank_min = self.tank.energy_j
         self.supplied_j = 0.0
         self._prev_depth = None
-        self._last_yaw = 0.0
+        self._last_yaw, self._last_pitch, self._last_u = 0.0, 0.0, None
+        import mujoco
+
+        self._mj_step, self._model, self._data, self._substeps = mujoco.mj_step, self.physics.model, self.physics.data, self.physics.substeps
         self._tip = self.physics.data.site("tip")
         self._noise = self.rng.normal(0.0, self.sensor_noise_n, (4096, 3)).tolist()
         self.f_tissue = [0.0, 0.0, 0.0]
         self.x_d = self.home_m.copy()
         self.u_d = np.array([0.0, 0.0, -1.0])
-        self._set_joints(self.x_d, self.u_d, init=True)
+        self._set_joints(self.x_d, tuple(self.u_d.tolist()), init=True)
         self.pending.append((1.0, "start"))
         self._enter(self.sup.state, "init")
 
     # --- helpers --------------------------------------------------------------------------
     def _set_joints(self, tip, u, init=False):
-        yaw, pitch = wrist_angles(u)
-        # unwrap the yaw next to the last command (atan2 jumps at +-pi; the joint does not)
-        last = self._last_yaw
-        yaw = last + (yaw - last + math.pi) % (2 * math.pi) - math.pi
-        self._last_yaw = yaw
+        if u != self._last_u:  # the wrist angles change only when the needle direction does
+            yaw, pitch = wrist_angles(u)
+            # unwrap the yaw next to the last command (atan2 jumps at +-pi; the joint does not)
+            last = self._last_yaw
+            yaw = last + (yaw - last + math.pi) % (2 * math.pi) - math.pi
+            self._last_yaw, self._last_pitch, self._last_u = yaw, pitch, u
+        yaw, pitch = self._last_yaw, self._last_pitch
         L = NEEDLE_LENGTH_M
         ctrl = self.physics.data.ctrl
-        c = (tip[0] - L * u[0], tip[1] - L * u[1], tip[2] - L * u[2])
-        ctrl[0], ctrl[1], ctrl[2], ctrl[3], ctrl[4] = c[0], c[1], c[2], yaw, pitch
+        ctrl[:5] = (tip[0] - L * u[0], tip[1] - L * u[1], tip[2] - L * u[2], yaw, pitch)
         if init:
             d = self.physics.data
             for name, v in zip(("macro_x", "macro_y", "macro_z", "wrist_yaw", "wrist_pitch"), ctrl[:5]):
@@ -305,9 +310,10 @@ class AdmittanceLoop:
         self.kv_to, self.kv_t0, self.kv_ramp = cmd.k_v_n_per_m, self.t, cmd.ramp_s
 
     def _kv_now(self) -> float:
-        if self.kv_ramp <= 0 or self.t >= self.kv_t0 + self.kv_ramp:
+        t = self.physics.data.time
+        if self.kv_ramp <= 0 or t >= self.kv_t0 + self.kv_ramp:
             return self.kv_to
-        return self.kv_from + (self.kv_to - self.kv_from) * (self.t - self.kv_t0) / self.kv_ramp
+        return self.kv_from + (self.kv_to - self.kv_from) * (t - self.kv_t0) / self.kv_ramp
 
     def _enter(self, state, event):
         """What each state means for the robot (the chart itself is data)."""
@@ -381,7 +387,7 @@ class AdmittanceLoop:
                 self.weight_on = True
             else:
                 self.send(ev)
-        state = self.sup.state
+        state = self.sup._state
         # trajectory generator
         traj = self.traj
         i = min(self.ti, traj.n - 1)
@@ -404,7 +410,7 @@ class AdmittanceLoop:
             self.send("sensor_dropout", f"no F/T sample for {1e3 * (t - self.last_sensor_t):.0f} ms")
         # admittance: F_ext is the force the environment applies to the tool, as sensed
         kv = self._kv_now()
-        frozen = self.sup.state in ("exception", "done", "aborted") or dropped
+        frozen = state in _HALTED or dropped
         f_model = (0.0, 0.0, 0.0) if dropped else self.f_sensor
         self.adm, self.tank, info = admittance_step(self.adm, self.tank, self.params, self.tank_params, f_model, (kv, kv, kv), dt)
         self.supplied_j += info.supplied_j
@@ -417,7 +423,10 @@ class AdmittanceLoop:
             self._frozen_ref = x_ref
         self._set_joints(x_ref, (ux, uy, uz))
         # physics
-        self.physics.step()
+        if self._substeps == 1:
+            self._mj_step(self._model, self._data)
+        else:
+            self.physics.step()
         tip = self._tip.xpos.tolist()
         # tissue
         if self.mounted:
@@ -465,7 +474,7 @@ class AdmittanceLoop:
         # tracking error per phase
         ex, ey, ez = tip[0] - xd[0], tip[1] - xd[1], tip[2] - xd[2]
         e_track = math.sqrt(ex * ex + ey * ey + ez * ez)
-        st = self.sup.state
+        st = self.sup._state
         if e_track > self.phase_err.get(st, 0.0):
             self.phase_err[st] = e_track
         # end of move

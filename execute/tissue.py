@@ -27,7 +27,8 @@ import bisect
 import functools
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -53,11 +54,12 @@ KIDNEY = Layer("kidney", 0.02, 150.0, 5.0e3, 1.2, 0.3, 30.0, 20.0)  # capsule; u
 TUMOR = Layer("tumor", 0.03, 400.0, 1.0e4, 2.0, 0.6, 50.0, 30.0)  # stiffer than parenchyma; unconfirmed
 
 
-@dataclass(frozen=True)
-class TissueState:
+class TissueState(NamedTuple):
+    """Immutable state of the needle in the stack (a NamedTuple: rebuilt at every period while inserting)."""
+
     n_punctured: int = 0  # number of layer surfaces ruptured
     max_depth_m: float = 0.0  # deepest tip position reached (the track)
-    punctures: tuple[float, ...] = field(default_factory=tuple)  # depths where ruptures happened
+    punctures: tuple[float, ...] = ()  # depths where ruptures happened
 
 
 @dataclass(frozen=True)
