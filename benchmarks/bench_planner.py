@@ -29,12 +29,14 @@ def default_cases() -> list[Path]:
     return out
 
 
-def run_case(case_dir: Path, planner: str, seed: int = 0) -> dict:
+def run_case(case_dir: Path, planner: str, seed: int = 0, margin_mm: float | None = None) -> dict:
     from cryoplan.anatomy import load_anatomy
     from cryoplan.case import load_case
     from cryoplan.planner import plan_case
 
     case = load_case(case_dir)
+    if margin_mm is not None:  # the same case asking for a margin (model_copy keeps the case folder)
+        case = case.model_copy(update={"constraints": case.constraints.model_copy(update={"target_margin_mm": margin_mm})})
     anatomy = load_anatomy(case)
     t0 = time.perf_counter()
     out = plan_case(case, anatomy, planner=planner, seed=seed)
@@ -46,7 +48,7 @@ def run_case(case_dir: Path, planner: str, seed: int = 0) -> dict:
     plan = out.plan or out.rejected_plan
     if plan is not None and plan.metrics is not None:
         m = plan.metrics
-        row.update(n=m.n_needles, coverage=m.tumor_coverage, healthy_ml=m.healthy_frozen_ml.get("total", 0.0),
+        row.update(n=m.n_needles, coverage=m.tumor_coverage if margin_mm is None else m.margin_coverage, healthy_ml=m.healthy_frozen_ml.get("total", 0.0),
                    min_margin_mm=m.min_margin_mm, violations=m.constraint_violations)
     return row
 
@@ -63,16 +65,20 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("cases", nargs="*", type=Path)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--margin-mm", type=float, default=None,
+                    help="Override every case's target_margin_mm (coverage column then is margin coverage).")
     args = ap.parse_args(argv)
     cases = args.cases or default_cases()
     if not cases:
         print("no cases found (run `isur datasets make-phantoms`)")
         return 1
+    if args.margin_mm is not None:
+        print(f"every case with target_margin_mm = {args.margin_mm:g} (cover% is margin coverage)")
     print(f"{'case':<24} {'planner':<8} {'plan_s':>6} {'verify':>6} {'n':>3} {'cover%':>8} {'healthy':>8} {'margin':>7} violations")
     rows = []
     for c in cases:
         for planner in ("thesis", "baseline"):
-            row = run_case(c, planner)
+            row = run_case(c, planner, margin_mm=args.margin_mm)
             rows.append(row)
             print(fmt(row), flush=True)
     th = [r for r in rows if r["planner"] == "thesis"]

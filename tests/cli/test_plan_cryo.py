@@ -96,3 +96,23 @@ def test_non_empty_output_needs_force(case_dir, tmp_path, capsys):
 def test_help_lists_the_planners():
     r = CliRunner().invoke(isur, ["plan", "cryo", "--help"])
     assert r.exit_code == 0 and "thesis" in r.output and "baseline" in r.output
+
+
+def test_a_plan_the_verifier_rejects_is_not_written_as_plan_json(case_dir, tmp_path, capsys, monkeypatch):
+    import cryoplan.verify as verify
+
+    real = verify.verify_plan
+
+    def strict(case, anatomy, plan, spacing_m=5e-4):
+        rep = real(case, anatomy, plan, spacing_m)
+        rep.violations.append("coverage")  # pretend the independent check failed
+        rep.metrics["constraint_violations"] = list(rep.violations)
+        return rep
+
+    monkeypatch.setattr(verify, "verify_plan", strict)
+    out = tmp_path / "out"
+    rc, _, err = _run(["plan", "cryo", str(case_dir), "--out", str(out), "--no-figure"], capsys)
+    assert rc == 4 and "verifier rejected" in err and err.count("\n") == 1
+    names = {p.name for p in out.iterdir()}
+    assert "plan.json" not in names and "plan.rejected.json" in names
+    assert "coverage" in (out / "report.md").read_text()

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from cryoplan.anatomy import load_anatomy
 from cryoplan.case import load_case
@@ -94,6 +96,7 @@ def test_incremental_membership_equals_recomputation(setup):
     ev.commit(1, newc, newu)
     fresh = Evaluator(pr, ev.centers, ev.axes)
     assert np.array_equal(ev.count, fresh.count)
+    assert ev.counts() == fresh.counts() == ev._full_counts(ev.count)  # box-incremental counts are exact
     from cryoplan.defects import ellipsoid_inside
 
     direct = ellipsoid_inside(pr.field.points, newc, newu, pr.a_m, pr.c_m)
@@ -139,3 +142,23 @@ def test_volume_estimate_uses_the_iceball_volume(setup):
     _, _, _, pr = setup
     v_ice = 4 / 3 * math.pi * pr.a_m**2 * pr.c_m
     assert v_ice == pytest.approx(4 / 3 * math.pi * 0.0135**2 * 0.025)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.floats(-0.01, 0.01), st.floats(-0.01, 0.01), st.floats(-0.01, 0.01), st.integers(0, 288))
+def test_candidate_holes_satisfy_pairwise_constraints(setup, dx, dy, dz, first_hole):
+    """Every hole ``candidates`` returns keeps angle and separation to the assigned needle (independent check)."""
+    _, _, _, pr = setup
+    c0 = pr.field.center_m + [0.006, 0.0, 0.0]
+    c1 = pr.field.center_m + [dx, dy, dz]
+    holes = np.array([first_hole, -1])
+    centers = np.array([c0, c1])
+    e0, t0, d0 = pr.needle(c0, first_hole)
+    for h in pr.candidates(1, c1, None, centers, holes, 400):
+        e1, t1, d1 = pr.needle(c1, int(h))
+        assert np.degrees(np.arccos(np.clip(d0 @ d1, -1, 1))) <= np.degrees(pr.max_angle_rad) + 1e-6
+        # independent separation: dense sampling of both shafts
+        s = np.linspace(0, 1, 300)[:, None]
+        P, Q = e0 + s * (t0 - e0), e1 + s * (t1 - e1)
+        brute = np.min(np.linalg.norm(P[:, None] - Q[None], axis=2)) - 2 * pr.radius_m
+        assert brute >= pr.min_sep_m - 1e-3 * 0.3  # sampling step of the reference (0.3 mm over 90 mm)
