@@ -259,6 +259,11 @@ def _tissue_force(tp: TissueParams, st: _Tissue, x_s: np.ndarray, v_s: np.ndarra
 # Passivity layer: one side's tank step
 
 
+def _with_sigma(tank, sigma: int):
+    """The tank state with another sigma (execute.tank's state is an immutable record)."""
+    return tank._replace(sigma=sigma) if hasattr(tank, "_replace") else replace(tank, sigma=sigma)
+
+
 def _tank_side(tparams, tank, send_j: float, f_des: np.ndarray, f_ext: np.ndarray,
                body: mst.PointMass, v: np.ndarray, extra_damping: float, dt: float):
     """Implement F_id if the tank can pay for it over the step (2.54), else apply zero force.
@@ -433,9 +438,9 @@ def run_switch_experiment(coupling: str = "two-layer", params: SwitchParams | No
             # (2.56): dissipated energy that a full tank cannot store goes to the other tank,
             # which stores it if it is not full itself (else it is dissipated: passive)
             if not sig_m:
-                new_s = tk.tank_step(replace(new_s, sigma=sig_s), tparams, d_m, 0.0)
+                new_s = tk.tank_step(_with_sigma(new_s, sig_s), tparams, d_m, 0.0)
             if not sig_s:
-                new_m = tk.tank_step(replace(new_m, sigma=sig_m), tparams, d_s, 0.0)
+                new_m = tk.tank_step(_with_sigma(new_m, sig_m), tparams, d_s, 0.0)
             new_m, new_s = tk.transfer(new_m, new_s, send_m, tparams)
             new_s, new_m = tk.transfer(new_s, new_m, send_s, tparams)
             tank_m, tank_s = new_m, new_s
