@@ -93,6 +93,14 @@ SHIFT_STEP_MM = 4.0
 MAX_SHIFTS = 40
 """Template structures move in 4 mm steps, at most 16 cm, until they clear the kidney and corridor."""
 
+OFFSET_COVER_FACTOR = 1.1
+"""Every unit vector is within 20.9 deg of one of an icosphere's 42 vertex directions (the angle from a
+face normal to its corners), so moving hull vertices by offset / cos(20.9 deg) = 1.07 x offset along those
+directions gives a hull containing the true offset; 1.1 leaves a margin."""
+
+TORSO_DEPTH_MM = 220.0
+"""Minimum antero-posterior depth of the template torso (an adult abdomen is about 20-25 cm deep)."""
+
 TORSO_CORNER_RADIUS_MM = 50.0
 """The torso is a box with rounded vertical edges; its posterior face is flat where the grid lies."""
 
@@ -357,9 +365,14 @@ def _clear(mesh: trimesh.Trimesh, obstacles: list[_Obstacle]) -> bool:
 
 
 def _offset_hull(mesh: trimesh.Trimesh, offset_mm: float) -> trimesh.Trimesh:
-    """Convex hull of a mesh pushed out by ``offset_mm`` (a superset of its offset surface)."""
+    """A convex superset of the mesh grown by ``offset_mm``: the hull of every hull vertex moved by
+    the offset (times OFFSET_COVER_FACTOR) along 42 directions (an icosphere's vertices)."""
     hull = mesh.convex_hull
-    return trimesh.convex.convex_hull(hull.vertices + offset_mm * hull.vertex_normals)
+    if offset_mm <= 0:
+        return hull
+    dirs = trimesh.creation.icosphere(subdivisions=1).vertices
+    pts = (hull.vertices[:, None, :] + OFFSET_COVER_FACTOR * offset_mm * dirs[None]).reshape(-1, 3)
+    return trimesh.convex.convex_hull(pts)
 
 
 def corridor(tumor: trimesh.Trimesh, skin_y_mm: float) -> trimesh.Trimesh:
@@ -431,10 +444,7 @@ def build_template(organ: trimesh.Trimesh, tumor: trimesh.Trimesh, side: str, wh
         out = [_manifold_of(_offset_hull(organ, ORGAN_GAP_MM + 1.0))]
         for rib in ("rib_12", "rib_11"):
             out.append(_place(ph.rib_solid(rib, ph.RIB_RADIUS_MM + ORGAN_GAP_MM + 1.0).translate(tuple(depth)), side, kc, shifts[rib]))
-        import manifold3d
-
-        col = manifold3d.Manifold.cylinder(1000.0, ph.SPINE_RADIUS_MM + ORGAN_GAP_MM + 6.0, ph.SPINE_RADIUS_MM + ORGAN_GAP_MM + 6.0, 32)
-        out.append(_place(col.translate((0.0, 0.0, -500.0)), side, kc, shifts["spine"]))
+        out.append(_manifold_of(_offset_hull(meshes["spine"], ORGAN_GAP_MM + 1.0)))
         return out
 
     carve = carve_round()
@@ -453,7 +463,7 @@ def build_template(organ: trimesh.Trimesh, tumor: trimesh.Trimesh, side: str, wh
     lo[0] = min(lo[0], c[0] - half - TORSO_CORNER_RADIUS_MM - 10.0)
     hi[0] = max(hi[0], c[0] + half + TORSO_CORNER_RADIUS_MM + 10.0)
     lo[1] = skin_y
-    hi[1] = max(hi[1], lo[1] + 2 * TORSO_CORNER_RADIUS_MM + 10.0)
+    hi[1] = max(hi[1], lo[1] + TORSO_DEPTH_MM)
     lo[2] = min(lo[2], c[2] - half - 10.0)
     hi[2] = max(hi[2], c[2] + half + 10.0)
     meshes["skin"] = ph.to_trimesh(torso_solid(lo, hi))
