@@ -470,7 +470,7 @@ class AdmittanceLoop:
                 self.min_distance = (name, dist)
             self._last_dist = (name, dist)
             if dist < clearance and self.sup.state in ("approach", "contact", "penetrate"):
-                self.send("forbidden_proximity", f"{name} at {1e3 * dist:.1f} mm < clearance {1e3 * clearance:.1f} mm")
+                self.send("forbidden_proximity", f"{name} at {1e3 * dist:.2f} mm < clearance {1e3 * clearance:.2f} mm")
         # tracking error per phase
         ex, ey, ez = tip[0] - xd[0], tip[1] - xd[1], tip[2] - xd[2]
         e_track = math.sqrt(ex * ex + ey * ey + ez * ez)

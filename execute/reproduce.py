@@ -29,10 +29,10 @@ ADMITTANCE_STIFFNESS = {
     "move_to_needle_change": StiffnessCommand(300.0, 4.0),  # gradual
     "wait_mount": StiffnessCommand(300.0, 0.0),
     "approach": StiffnessCommand(1500.0, 0.0),  # instant, with the needle's weight on the sensor
-    "contact": StiffnessCommand(600.0, 3.0),  # gradual relaxation before touching the skin
-    "penetrate": StiffnessCommand(6000.0, 0.0),  # instant: stiff for the puncture, skin already loaded
+    "contact": StiffnessCommand(1000.0, 3.0),  # gradual relaxation before touching the skin
+    "penetrate": StiffnessCommand(9000.0, 0.0),  # instant: stiff for the puncture, skin already loaded
     "stopped": StiffnessCommand(300.0, 3.0),  # gradual relaxation, needle held by the tissue
-    "exception": StiffnessCommand(6000.0, 0.0),
+    "exception": StiffnessCommand(9000.0, 0.0),
 }
 
 PHANTOM_LAYERS = (tis.SKIN, tis.FAT, tis.KIDNEY, tis.TUMOR)

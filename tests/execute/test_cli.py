@@ -40,9 +40,13 @@ def _guarded(args, capsys):
     return code, out, err
 
 
+LEAD_PLANS = ROOT / "tests" / "data" / "phantom_plans"
+
+
 @needs_phantom
 def test_plan_runs_to_done_with_the_needle_in_the_tumour(tmp_path, capsys):
-    plan = _plan(tmp_path, [(ENTRY_MM, TIP_MM)])
+    good = LEAD_PLANS / "kidney_box_t1_good.json"
+    plan = good if good.exists() else _plan(tmp_path, [(ENTRY_MM, TIP_MM)])
     out = tmp_path / "run"
     code, stdout, err = _guarded(["execute", str(plan), "--case", str(PHANTOM), "--out", str(out), "--json"], capsys)
     assert code == 0, err
@@ -50,6 +54,7 @@ def test_plan_runs_to_done_with_the_needle_in_the_tumour(tmp_path, capsys):
     assert res["final_state"] == "done" and res["safe"]
     assert res["needles"][0]["reached"] and res["needles"][0]["in_tumor"]
     assert res["needles"][0]["tip_error_mm"] < 2.0
+    assert res["tracking_error_max_mm"]["penetrate"] < 1.1  # thesis Fig. 4.19 bound, on the phantom
     assert abs(res["energy_residual_j"]) < 1e-9
     ex = json.loads((out / "execution.json").read_text())
     assert ex["case_id"] == "kidney_box_t1" and ex["tank"]["never_below_epsilon"]
@@ -134,3 +139,18 @@ def test_tumor_miss_then_teleoperation(tmp_path, capsys):
     assert [e["event"] for e in ex["events"]][-2:] == ["tumor_miss", "switch_to_teleop"]
     summary = json.loads((out / "teleop_summary.json").read_text())
     assert summary["coupling"] == "two-layer" and abs(summary["t_switch_run_s"] - ex["events"][-2]["t_s"]) < 1e-6
+
+
+@needs_phantom
+@pytest.mark.slow
+@pytest.mark.skipif(not (LEAD_PLANS / "kidney_box_t1_through_rib.json").exists(), reason="hand-made plan absent")
+def test_plan_through_a_rib_is_stopped_by_the_proximity_monitor(tmp_path, capsys):
+    out = tmp_path / "run"
+    code, stdout, err = _guarded(["execute", str(LEAD_PLANS / "kidney_box_t1_through_rib.json"), "--case", str(PHANTOM),
+                                  "--out", str(out), "--json"], capsys)
+    assert code == 0, err
+    res = json.loads(stdout)
+    assert res["final_state"] == "exception" and res["safe"] and res["reason"].startswith("rib_")
+    ex = json.loads((out / "execution.json").read_text())
+    assert ex["events"][-1]["event"] == "forbidden_proximity"
+    assert not ex["needles"][0]["reached"]
