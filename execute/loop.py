@@ -34,6 +34,8 @@ from execute.trajectory import Limits, Trajectory, from_waypoints, hold
 log = logging.getLogger(__name__)
 
 LOG_EVERY = 10  # log and record at 100 Hz (control stays at 1 kHz)
+WORKSPACE_MARGIN_M = 0.01  # /monitor: closer than this to the end of a macro slide is out of workspace
+COLLISION_RISK_M = 0.005  # /monitor: a forbidden structure closer than this to the shaft
 _HALTED = frozenset(("exception", "done", "aborted"))
 TISSUE_ZONE_M = 0.01
 WRIST_SPEED_RAD_PER_S = 0.5  # the wrist turns the needle at most this fast  # the tissue model acts only when the tip is this close to the planned line
@@ -529,7 +531,21 @@ class AdmittanceLoop:
             if self.k % (LOG_EVERY * 10) == 0:
                 name, dist = getattr(self, "_last_dist", (None, math.inf))
                 layer = self._current().stack.layers[max(self.tstate.n_punctured - 1, 0)].name if self.tstate.n_punctured else "outside"
-                m.write("/monitor", t_ns, {"nearest_obstacle": name or "", "distance_m": dist if math.isfinite(dist) else 1e9, "kinematics": "valid" if not math.isfinite(dist) or dist > 0.005 else "collision_risk", "layer": layer, "depth_m": 0.0})
+                m.write("/monitor", t_ns, {"nearest_obstacle": name or "", "distance_m": dist if math.isfinite(dist) else 1e9,
+                                           "kinematics": self._kinematics_status(dist), "layer": layer,
+                                           "depth_m": self._prev_depth if self._prev_depth is not None else 0.0})
+
+    def _kinematics_status(self, dist: float) -> str:
+        """What the thesis's robot visualizer overlays: the macro unit near the end of its travel
+        (out of workspace), the tool near an obstacle (collision risk), or valid."""
+        m, d = self._model, self._data
+        for name in ("macro_x", "macro_y", "macro_z"):
+            j = m.joint(name)
+            lo, hi = j.range
+            q = float(d.joint(name).qpos[0])
+            if q < lo + WORKSPACE_MARGIN_M or q > hi - WORKSPACE_MARGIN_M:
+                return "out_of_workspace"
+        return "collision_risk" if math.isfinite(dist) and dist < COLLISION_RISK_M else "valid"
 
     def run(self, max_s: float, settle_s: float = 1.0) -> None:
         """Step until the chart is final, or it rests in a safe state for ``settle_s``, or ``max_s``."""

@@ -123,3 +123,17 @@ def test_impedance_reproduction(tmp_path):
     assert [p["layer"] for p in res.punctures] == ["skin_wax", "kidney_wax", "tumor_wax"]
     for f in ("positions.png", "stiffness.png", "tank.png", "run.mcap", "execution.json"):
         assert (tmp_path / f).exists()
+
+
+def test_golden_execution_json(admittance):
+    """Regression pin (python -m execute.golden regenerates it after an intended change)."""
+    import difflib
+
+    from execute.golden import GOLDEN, canonical
+
+    out, _ = admittance
+    got = canonical(json.loads((out / "execution.json").read_text()))
+    want = GOLDEN.read_text()
+    assert got == want, "stale golden (python -m execute.golden):\n" + "".join(
+        difflib.unified_diff(want.splitlines(True), got.splitlines(True), "golden", "now", n=1)
+    )
