@@ -35,19 +35,22 @@ def _size(value: str) -> tuple[int, int]:
 @click.option("--bite-mm", type=click.FloatRange(0.5, 50), default=5.0, show_default=True, help="Bite for the truth.")
 @click.option("--after-stitch", "after_stitch", type=click.IntRange(1, 20), default=None, metavar="N",
               help="Also render each pad after N stitches (<name>-after-N/: closed up to stitch N, rest of the gap at 60 %).")
+@click.option("--bend-radius-mm", type=click.FloatRange(min=80.0), default=None, metavar="MM",
+              help="Bend every pad around a cylinder of this radius (non-planar pads); flat if omitted.")
 @click.option("--image-format", type=click.Choice(["png", "jpg"]), default="png", show_default=True,
               help="png: lossless; jpg: quality 95 without chroma subsampling (compact examples).")
 @force_option
 @json_option
 def make_suture_pads(out: Path, kinds: str, count: int, size: str, seed: int, spacing_mm: float, bite_mm: float,
-                     after_stitch: int | None, image_format: str, force: bool, as_json: bool) -> None:
+                     after_stitch: int | None, bend_radius_mm: float | None, image_format: str, force: bool,
+                     as_json: bool) -> None:
     """Render stereo pairs of textured suture pads with straight, curved and irregular wounds.
 
     Each pad is a case folder for `isur plan suture` (case.yaml, calib.json, left.png,
     right.png, or .jpg) plus truth.json: the wound edges and the expected stitch points computed from the
     rendered geometry. Pads lie 200-400 mm from a convergent rig with a 50-120 mm baseline;
-    rendering is exact for planar pads (per-pixel ray-plane intersection through the cameras'
-    distortion).
+    rendering is exact (per-pixel
+    ray-plane, or ray-cylinder for bent pads, intersection through the cameras' distortion).
     """
     import json
 
@@ -64,12 +67,13 @@ def make_suture_pads(out: Path, kinds: str, count: int, size: str, seed: int, sp
             for i in range(count):
                 pad_seed = seed * 1000 + ki * 100 + i
                 name = f"{kind}-{i:02d}"
-                pad = make_pad(kind, pad_seed, wh, spacing_mm, bite_mm, name=name)
+                pad = make_pad(kind, pad_seed, wh, spacing_mm, bite_mm, name=name, bend_radius_mm=bend_radius_mm)
                 variants = [(name, pad)]
                 if after_stitch is not None and kind != "blank":
                     after = ((after_stitch - 1) * spacing_mm, AFTER_GAP_SCALE)
                     variants.append((f"{name}-after-{after_stitch}",
-                                     make_pad(kind, pad_seed, wh, spacing_mm, bite_mm, after=after, name=f"{name}-after-{after_stitch}")))
+                                     make_pad(kind, pad_seed, wh, spacing_mm, bite_mm, after=after, name=f"{name}-after-{after_stitch}",
+                                              bend_radius_mm=bend_radius_mm)))
                 for vname, vpad in variants:
                     write_pad(vpad, tmp / vname, image_format)
                     w = vpad.truth.wound

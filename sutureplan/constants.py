@@ -33,10 +33,26 @@ SWAP_MARGIN = 0.3
 # RANSAC plane inlier distance: ~3x the depth noise of SGBM at 400 mm, 60 mm baseline.
 PLANE_RANSAC_DISTANCE_MM = 1.5
 PLANE_RANSAC_ITERATIONS = 400
+# Fewest matched points a surface is fitted to.
+MIN_SURFACE_POINTS = 1000
+# A pad that is not flat is fitted with the points seen within this many
+# wound-sizes around the wound's bounding box (the model need only hold where
+# the stitches go).
+SURFACE_ROI_SCALE = 1.0
 # Points used for the plane fit (a deterministic stride subsample).
 PLANE_MAX_POINTS = 60_000
 # Below this inlier fraction the pad is not planar enough for the plane model.
 MIN_PLANE_INLIER_FRACTION = 0.5
+# The plane is kept when this fraction of points lies on it (flat pads: 0.92-1.0) ...
+PLANE_PREFERRED_FRACTION = 0.85
+# ... otherwise a quadratic height field over it is fitted (points within the
+# band, inliers re-selected at shrinking distances) and used if it holds at
+# least QUAD_GAIN more of the points.
+QUAD_BAND_MM = 40.0
+QUAD_THRESHOLDS_MM = (10.0, 4.0, 2.0, PLANE_RANSAC_DISTANCE_MM, PLANE_RANSAC_DISTANCE_MM)
+QUAD_GAIN = 0.05
+# Newton steps of the ray-surface intersection (converges in 2-3 for gentle bends).
+SURFACE_NEWTON_STEPS = 6
 # Seed of the RANSAC plane fit (plans are deterministic).
 RANSAC_SEED = 20140701
 # Hypotheses are scored on a random subset of this many points.
@@ -99,6 +115,8 @@ TIP_MIN_TAPER = 0.1
 DEFAULT_SPACING_MM = 5.0
 DEFAULT_BITE_MM = 5.0
 DEFAULT_DEPTH_RANGE_MM = (100.0, 700.0)
+# Step of the finite difference giving the surface metric across the axis.
+METRIC_STEP_MM = 1.0
 # Output sampling of the axis and edge polylines in the plan file.
 OUTPUT_AXIS_STEP_MM = 1.0
 # Significant digits of coordinates in plan files.

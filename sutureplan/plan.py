@@ -60,9 +60,13 @@ class PlanWound(BaseModel):
 class PlanSurface(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    model: Literal["plane"] = "plane"
+    model: Literal["plane", "quadratic"] = "plane"
     origin_cam_mm: Vec3
     normal_cam: Vec3 = Field(description="unit normal pointing to the camera")
+    e1_cam: Vec3 = Field(description="first in-plane axis (the second is normal x e1)")
+    height_coefficients: Annotated[list[float], Field(min_length=6, max_length=6)] | None = Field(
+        None, description="quadratic model: height along the normal h = q0 + q1 u + q2 v + q3 u^2 + q4 u v + q5 v^2, "
+                          "(u, v) in mm along e1 and normal x e1 from origin_cam_mm")
     rms_mm: float
     inlier_fraction: float
 
@@ -168,8 +172,11 @@ def plan_suture(loaded: LoadedCase, previous: SuturePlan | None = None, after_st
     seg = segment_image(loaded.left_bgr, loaded.left_path)
     timings["segment"] = time.perf_counter() - t0
     t = time.perf_counter()
+    ys, xs = np.nonzero(seg.mask)
+    margin = C.SURFACE_ROI_SCALE * max(xs.max() - xs.min(), ys.max() - ys.min())
+    roi = (xs.min() - margin, ys.min() - margin, xs.max() + margin, ys.max() + margin)
     surface, stereo_stats = reconstruct_surface(loaded.left_bgr, loaded.right_bgr, calib, settings.depth_range_mm,
-                                                loaded.left_path, loaded.right_path)
+                                                loaded.left_path, loaded.right_path, roi)
     timings["stereo"] = time.perf_counter() - t
     t = time.perf_counter()
     grid = metric_grid(seg, surface, k, d)
@@ -178,34 +185,44 @@ def plan_suture(loaded: LoadedCase, previous: SuturePlan | None = None, after_st
     timings["axis"] = time.perf_counter() - t
 
     spacing, bite = settings.spacing_mm, settings.bite_mm
+    # distances along the surface: arclength of the lifted axis, and the surface
+    # metric across it (both exactly those of the (u, v) grid on a plane)
+    s_uv = axis.s_mm
+    s_surf = arclength3(grid.to_cam(axis.axis_uv))
+    length = float(s_surf[-1])
     if kept:
-        s_first = axis.project(grid.from_cam(np.asarray(kept[-1].station_cam_mm))) + spacing
+        s_first = uv_to_surface_s(axis.project(grid.from_cam(np.asarray(kept[-1].station_cam_mm))), s_uv, s_surf) + spacing
     else:
         s_first = 0.0
     eps = C.ARCLENGTH_EPS_MM
-    n_new = int(np.floor((axis.length_mm - s_first) / spacing + eps)) + 1 if axis.length_mm >= s_first - eps else 0
+    n_new = int(np.floor((length - s_first) / spacing + eps)) + 1 if length >= s_first - eps else 0
     stations = s_first + spacing * np.arange(max(n_new, 0))
     stitches = list(kept)
     if len(stations):
-        c, nl, hl, hr = axis.at(stations)
-        left_uv = c + (hl + bite)[:, None] * nl
-        right_uv = c - (hr + bite)[:, None] * nl
+        c, nl, hl, hr = axis.at(surface_to_uv_s(stations, s_uv, s_surf))
+        gl = across_metric(grid, c + hl[:, None] * nl, nl)
+        gr = across_metric(grid, c - hr[:, None] * nl, -nl)
+        left_uv = c + (hl + bite / gl)[:, None] * nl
+        right_uv = c - (hr + bite / gr)[:, None] * nl
         sc, lc, rc = grid.to_cam(c), grid.to_cam(left_uv), grid.to_cam(right_uv)
+        width = np.linalg.norm(grid.to_cam(c + hl[:, None] * nl) - grid.to_cam(c - hr[:, None] * nl), axis=1)
         lpx, rpx = project_left(lc, k, d), project_left(rc, k, d)
         for i in range(len(stations)):
             stitches.append(PlanStitch(index=len(stitches), station_cam_mm=_r(sc[i]), left_cam_mm=_r(lc[i]), right_cam_mm=_r(rc[i]),
-                                       left_px=_r(lpx[i], 3), right_px=_r(rpx[i], 3), width_mm=round(float(hl[i] + hr[i]), 4)))
+                                       left_px=_r(lpx[i], 3), right_px=_r(rpx[i], 3), width_mm=round(float(width[i]), 4)))
     if not stitches:
-        raise SutureInfeasibleError(f"{loaded.left_path}: no stitch fits on a wound {axis.length_mm:.1f} mm long")
+        raise SutureInfeasibleError(f"{loaded.left_path}: no stitch fits on a wound {length:.1f} mm long")
 
-    # outputs sampled every OUTPUT_AXIS_STEP_MM
-    so = np.append(np.arange(0.0, axis.length_mm, C.OUTPUT_AXIS_STEP_MM), axis.length_mm)
-    c, nl, hl, hr = axis.at(so)
-    width_all = axis.h_left_mm + axis.h_right_mm
+    # outputs sampled every OUTPUT_AXIS_STEP_MM of surface arclength
+    so = np.append(np.arange(0.0, length, C.OUTPUT_AXIS_STEP_MM), length)
+    c, nl, hl, hr = axis.at(surface_to_uv_s(so, s_uv, s_surf))
+    left_edge, right_edge = grid.to_cam(c + hl[:, None] * nl), grid.to_cam(c - hr[:, None] * nl)
+    width_out = np.linalg.norm(left_edge - right_edge, axis=1)
+    width_all = np.linalg.norm(grid.to_cam(axis.axis_uv + axis.h_left_mm[:, None] * axis.normal_uv)
+                               - grid.to_cam(axis.axis_uv - axis.h_right_mm[:, None] * axis.normal_uv), axis=1)
     wound = PlanWound(
-        axis_cam_mm=_r(grid.to_cam(c)), left_edge_cam_mm=_r(grid.to_cam(c + hl[:, None] * nl)),
-        right_edge_cam_mm=_r(grid.to_cam(c - hr[:, None] * nl)), width_mm=_r(hl + hr),
-        length_mm=round(axis.length_mm, 4), mean_width_mm=round(float(np.mean(width_all)), 4),
+        axis_cam_mm=_r(grid.to_cam(c)), left_edge_cam_mm=_r(left_edge), right_edge_cam_mm=_r(right_edge), width_mm=_r(width_out),
+        length_mm=round(length, 4), mean_width_mm=round(float(np.mean(width_all)), 4),
         max_width_mm=round(float(np.max(width_all)), 4), area_mm2=round(axis.area_mm2, 3),
     )
     pts = []
@@ -218,12 +235,14 @@ def plan_suture(loaded: LoadedCase, previous: SuturePlan | None = None, after_st
         case=loaded.folder.resolve().name,
         settings=settings,
         after_stitch=after_stitch,
-        surface=PlanSurface(origin_cam_mm=_r(surface.origin_cam_mm), normal_cam=_r(surface.normal_cam, 8),
+        surface=PlanSurface(model=surface.model, origin_cam_mm=_r(surface.origin_cam_mm), normal_cam=_r(surface.normal_cam, 8),
+                            e1_cam=_r(surface.basis()[0], 8),
+                            height_coefficients=None if surface.quad is None else [float(f"{q:.8g}") for q in surface.quad],
                             rms_mm=round(surface.rms_mm, 4), inlier_fraction=round(surface.inlier_fraction, 4)),
         wound=wound,
         stitches=stitches,
         suture_length_mm=round(suture, 4),
-        suture_to_wound_ratio=round(suture / max(axis.length_mm, C.DIVISION_GUARD), 4),
+        suture_to_wound_ratio=round(suture / max(length, C.DIVISION_GUARD), 4),
         diagnostics=PlanDiagnostics(
             coarse_matched_fraction=round(stereo_stats["coarse_matched_fraction"], 4),
             fine_matched_fraction=round(stereo_stats["fine_matched_fraction"], 4),
@@ -237,6 +256,34 @@ def plan_suture(loaded: LoadedCase, previous: SuturePlan | None = None, after_st
     from sutureplan.report import render_report
 
     return PlanResult(plan, draw_overlay(loaded.left_bgr, plan, calib), render_report(plan), timings)
+
+
+def arclength3(p: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+
+
+def surface_to_uv_s(s: np.ndarray, s_uv: np.ndarray, s_surf: np.ndarray) -> np.ndarray:
+    """Axis arclength in grid (u, v) terms for surface arclengths (linear beyond the ends)."""
+    s = np.asarray(s, dtype=float)
+    out = np.interp(s, s_surf, s_uv)
+    end = s_uv[-1] / max(s_surf[-1], C.DIVISION_GUARD)
+    out = np.where(s < 0, s * end, out)
+    return np.where(s > s_surf[-1], s_uv[-1] + (s - s_surf[-1]) * end, out)
+
+
+def uv_to_surface_s(s: float, s_uv: np.ndarray, s_surf: np.ndarray) -> float:
+    ratio = s_surf[-1] / max(s_uv[-1], C.DIVISION_GUARD)
+    if s < 0:
+        return float(s * ratio)
+    if s > s_uv[-1]:
+        return float(s_surf[-1] + (s - s_uv[-1]) * ratio)
+    return float(np.interp(s, s_uv, s_surf))
+
+
+def across_metric(grid, uv: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """Surface length per unit of (u, v) length along ``direction`` at ``uv`` (1 on a plane)."""
+    step = C.METRIC_STEP_MM
+    return np.linalg.norm(grid.to_cam(uv + step * direction) - grid.to_cam(uv), axis=-1) / step
 
 
 def plan_json(plan: SuturePlan) -> str:

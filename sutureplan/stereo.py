@@ -124,13 +124,23 @@ def _match_fraction(disp: np.ndarray, lo: int, hi: int) -> float:
 
 @dataclass(frozen=True)
 class Surface:
-    """The pad surface as a plane in the left camera frame (mm)."""
+    """The pad surface in the left camera frame (mm): a plane, or a quadratic height field over it.
+
+    Points are parametrised by (u, v) along the plane axes e1, e2 (see
+    ``basis``); ``lift`` adds the height ``h(u, v)`` along the normal, where
+    ``h = q0 + q1 u + q2 v + q3 u^2 + q4 u v + q5 v^2`` (``quad``; None for the plane).
+    """
 
     origin_cam_mm: np.ndarray  # (3,) a point of the plane (centroid of the inliers)
     normal_cam: np.ndarray  # (3,) unit, pointing to the camera
     rms_mm: float
     inlier_fraction: float
     points: int
+    quad: tuple[float, ...] | None = None
+
+    @property
+    def model(self) -> str:
+        return "plane" if self.quad is None else "quadratic"
 
     def basis(self) -> tuple[np.ndarray, np.ndarray]:
         """In-plane unit axes e1, e2 with e1 x e2 = normal (e1 follows the image x axis)."""
@@ -140,15 +150,49 @@ class Surface:
         e2 = np.cross(n, e1)
         return e1, e2
 
+    def height(self, uv: np.ndarray) -> np.ndarray:
+        uv = np.asarray(uv, dtype=float)
+        if self.quad is None:
+            return np.zeros(uv.shape[:-1])
+        u, v = uv[..., 0], uv[..., 1]
+        q = self.quad
+        return q[0] + q[1] * u + q[2] * v + q[3] * u * u + q[4] * u * v + q[5] * v * v
+
+    def lift(self, uv: np.ndarray) -> np.ndarray:
+        """Surface points (..., 3) at parameters uv (..., 2)."""
+        uv = np.asarray(uv, dtype=float)
+        e1, e2 = self.basis()
+        return (self.origin_cam_mm + uv[..., :1] * e1 + uv[..., 1:2] * e2
+                + self.height(uv)[..., None] * self.normal_cam)
+
     def intersect(self, rays: np.ndarray) -> np.ndarray:
-        """Points where rays from the camera centre along ``rays`` (n, 3) meet the plane."""
-        lam = (self.normal_cam @ self.origin_cam_mm) / (rays @ self.normal_cam)
+        """Points where rays from the camera centre along ``rays`` (n, 3) meet the surface."""
+        n, o = self.normal_cam, self.origin_cam_mm
+        lam = (n @ o) / (rays @ n)
+        if self.quad is None:
+            return rays * lam[:, None]
+        e1, e2 = self.basis()
+        for _ in range(C.SURFACE_NEWTON_STEPS):  # f(lam) = n.(lam r - o) - h(uv(lam r))
+            p = rays * lam[:, None] - o
+            uv = np.stack([p @ e1, p @ e2], axis=-1)
+            f = p @ n - self.height(uv)
+            q = self.quad
+            dh_du = q[1] + 2 * q[3] * uv[:, 0] + q[4] * uv[:, 1]
+            dh_dv = q[2] + q[4] * uv[:, 0] + 2 * q[5] * uv[:, 1]
+            df = rays @ n - dh_du * (rays @ e1) - dh_dv * (rays @ e2)
+            lam = lam - f / df
         return rays * lam[:, None]
 
 
 def reconstruct_surface(left_bgr: np.ndarray, right_bgr: np.ndarray, calib: StereoCalibration,
-                        depth_range_mm: tuple[float, float], left_path: Path, right_path: Path) -> tuple[Surface, dict]:
-    """Fit the pad plane from the stereo pair. Raises StereoMatchError for unusable pairs."""
+                        depth_range_mm: tuple[float, float], left_path: Path, right_path: Path,
+                        roi_px: tuple[float, float, float, float] | None = None) -> tuple[Surface, dict]:
+    """Fit the pad surface from the stereo pair. Raises StereoMatchError for unusable pairs.
+
+    A pad that is not flat (under PLANE_PREFERRED_FRACTION of the points on
+    the best plane) is fitted only with the points seen in ``roi_px`` (x0, y0,
+    x1, y1 in the left image): the smooth model need only hold around the wound.
+    """
     rect = rectify(calib)
     stats: dict = {}
     # coarse pass over the whole plausible range
@@ -182,7 +226,7 @@ def reconstruct_surface(left_bgr: np.ndarray, right_bgr: np.ndarray, calib: Ster
     stats["fine_matched_fraction"] = _match_fraction(disp, fmin, fmax)
     stats["disparity_range_px"] = [fmin * C.STEREO_DOWNSCALE, fmax * C.STEREO_DOWNSCALE]
     ys, xs = np.nonzero(np.isfinite(disp))
-    if len(xs) < 1000:
+    if len(xs) < C.MIN_SURFACE_POINTS:
         raise StereoMatchError(f"{left_path}, {right_path}: too few stereo matches ({len(xs)}) to reconstruct the pad")
     stride = max(1, int(np.ceil(len(xs) / C.PLANE_MAX_POINTS)))
     xs, ys = xs[::stride], ys[::stride]
@@ -194,14 +238,64 @@ def reconstruct_surface(left_bgr: np.ndarray, right_bgr: np.ndarray, calib: Ster
     keep = z > 0
     pts_rect = np.stack([(xs - cx) * z / f, (ys - cy) * z / p1[1, 1], z], axis=1)[keep]
     pts = pts_rect @ rect.r1  # left = R1^T rect (row vectors: p @ R1)
-    surface = fit_plane(pts, left_path, right_path)
+    plane, _best = _fit_plane(pts)
+    if plane is not None and plane.inlier_fraction >= C.PLANE_PREFERRED_FRACTION:
+        stats["surface_points"] = int(len(pts))
+        return plane, stats
+    if roi_px is not None:  # not flat: fit a local model around the wound
+        import cv2
+
+        px, _ = cv2.projectPoints(pts.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), calib.k1(), calib.d1())
+        px = px.reshape(-1, 2)
+        x0, y0, x1, y1 = roi_px
+        inside = (px[:, 0] >= x0) & (px[:, 0] <= x1) & (px[:, 1] >= y0) & (px[:, 1] <= y1)
+        if inside.sum() >= C.MIN_SURFACE_POINTS:
+            pts = pts[inside]
+    stats["surface_points"] = int(len(pts))
+    surface = fit_surface(pts, left_path, right_path)
     stats["plane_rms_mm"] = surface.rms_mm
     stats["plane_inlier_fraction"] = surface.inlier_fraction
     return surface, stats
 
 
-def fit_plane(pts: np.ndarray, left_path: Path, right_path: Path) -> Surface:
-    """RANSAC plane (seeded, numpy) refined by least squares on its inliers.
+def _quadratic_design(uv: np.ndarray) -> np.ndarray:
+    u, v = uv[:, 0], uv[:, 1]
+    return np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=1)
+
+
+def fit_surface(pts: np.ndarray, left_path: Path, right_path: Path) -> Surface:
+    """The plane if the pad is flat; a quadratic height field if that explains clearly more points."""
+    plane, plane_err = _fit_plane(pts)
+    if plane is not None and plane.inlier_fraction >= C.PLANE_PREFERRED_FRACTION:
+        return plane
+    ref = plane if plane is not None else plane_err
+    e1, e2 = ref.basis()
+    rel = pts - ref.origin_cam_mm
+    uv = np.stack([rel @ e1, rel @ e2], axis=1)
+    h = rel @ ref.normal_cam
+    a = _quadratic_design(uv)
+    keep = np.abs(h) < C.QUAD_BAND_MM
+    for thr in C.QUAD_THRESHOLDS_MM:  # least squares, inliers re-selected at shrinking distances
+        coef, *_ = np.linalg.lstsq(a[keep], h[keep], rcond=None)
+        keep = np.abs(a @ coef - h) < thr
+    frac = float(keep.mean())
+    best_plane = plane.inlier_fraction if plane is not None else plane_err.inlier_fraction
+    if frac < C.MIN_PLANE_INLIER_FRACTION or frac < best_plane + C.QUAD_GAIN:
+        if plane is not None:
+            return plane
+        raise StereoMatchError(
+            f"{left_path}, {right_path}: the reconstructed pad is neither planar nor smooth "
+            f"({best_plane:.0%} of points on the best plane, {frac:.0%} on the best quadratic surface)"
+        )
+    res = (a @ coef - h)[keep]
+    return Surface(ref.origin_cam_mm, ref.normal_cam, float(np.sqrt(np.mean(res ** 2))), frac, int(len(pts)),
+                   tuple(float(x) for x in coef))
+
+
+def _fit_plane(pts: np.ndarray) -> tuple[Surface | None, Surface]:
+    """(plane or None if too few inliers, the best plane regardless).
+
+    RANSAC plane (seeded, numpy) refined by least squares on its inliers.
 
     Not open3d's ``segment_plane``: it runs multi-threaded and gives a
     slightly different plane from run to run even with a fixed seed, and
@@ -228,13 +322,10 @@ def fit_plane(pts: np.ndarray, left_path: Path, right_path: Path) -> Surface:
         d = float(n @ centroid)
     inl = np.abs(pts @ n - d) < C.PLANE_RANSAC_DISTANCE_MM
     frac = float(inl.mean())
-    if frac < C.MIN_PLANE_INLIER_FRACTION:
-        raise StereoMatchError(
-            f"{left_path}, {right_path}: the reconstructed pad is not planar ({frac:.0%} of points on the best plane)"
-        )
     p = pts[inl]
     centroid = p.mean(axis=0)
     if n @ centroid > 0:
         n = -n
     res = (p - centroid) @ n
-    return Surface(centroid, n, float(np.sqrt(np.mean(res ** 2))), frac, int(len(pts)))
+    surface = Surface(centroid, n, float(np.sqrt(np.mean(res ** 2))), frac, int(len(pts)))
+    return (surface if frac >= C.MIN_PLANE_INLIER_FRACTION else None), surface

@@ -50,6 +50,8 @@ UNDISTORT_GRID_PX = 4
 # Lengths are chosen as spacing * n + this, so that the number of stations is
 # not decided by a fraction of a millimetre of measured length.
 LENGTH_REMAINDER_FRACTION = 0.5
+# Colour of what lies behind a bent pad.
+BACKGROUND_RGB = (0.10, 0.11, 0.12)
 # Tightest bend of an irregular wound's axis.
 MIN_AXIS_RADIUS_MM = 15.0
 # The pad texture is defined over [-this, this] mm in both directions (beyond
@@ -99,7 +101,8 @@ class SutureTruth(BaseModel):
     distance_mm: float = Field(description="distance from the left camera to the pad centre")
     baseline_mm: float
     pad_origin_cam_mm: list[float]
-    pad_normal_cam: list[float] = Field(description="unit normal of the pad plane, pointing to the cameras")
+    pad_normal_cam: list[float] = Field(description="unit normal of the pad plane (at its origin), pointing to the cameras")
+    bend_radius_mm: float | None = Field(None, description="flat pad if null; else bent around a cylinder of this radius")
     wound: TruthWound | None
     stitches: list[TruthStitch]
 
@@ -219,14 +222,25 @@ class Scene:
     pad_u_cam: np.ndarray  # (3,) unit
     pad_v_cam: np.ndarray  # (3,) unit, u x v = normal towards the cameras
     distance_mm: float
+    bend_radius_mm: float | None = None  # None: flat; else bent around a cylinder along v, bulging to the cameras
 
     @property
     def pad_normal_cam(self) -> np.ndarray:
         return np.cross(self.pad_u_cam, self.pad_v_cam)
 
     def pad_to_cam(self, uv: np.ndarray) -> np.ndarray:
+        """Pad (sheet) coordinates in mm to the left camera frame.
+
+        A bent pad is the flat sheet wrapped on a cylinder (an isometry), so
+        lengths and angles measured in (u, v) are lengths and angles on the surface.
+        """
         uv = np.asarray(uv, dtype=float)
-        return self.pad_origin_cam_mm + uv[..., :1] * self.pad_u_cam + uv[..., 1:2] * self.pad_v_cam
+        u, v = uv[..., :1], uv[..., 1:2]
+        if self.bend_radius_mm is None:
+            return self.pad_origin_cam_mm + u * self.pad_u_cam + v * self.pad_v_cam
+        r = self.bend_radius_mm
+        x, z = r * np.sin(u / r), r * (np.cos(u / r) - 1.0)
+        return self.pad_origin_cam_mm + x * self.pad_u_cam + v * self.pad_v_cam + z * self.pad_normal_cam
 
 
 def _look_at(centre: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray:
@@ -415,6 +429,38 @@ def _plane_uv(scene: Scene, r: np.ndarray, t: np.ndarray, xn: np.ndarray, yn: np
     return out[0], out[1]
 
 
+def _surface_uv(scene: Scene, r: np.ndarray, t: np.ndarray, xn: np.ndarray, yn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sheet coordinates hit by the rays; exact ray-cylinder intersection for a bent pad.
+
+    Rays that miss the cylinder get coordinates far outside the pad (background).
+    """
+    if scene.bend_radius_mm is None:
+        return _plane_uv(scene, r, t, xn, yn)
+    rad = float(scene.bend_radius_mm)
+    rt = r.T
+    c_l = -rt @ t
+    rel = c_l - scene.pad_origin_cam_mm
+    frame = (scene.pad_u_cam, scene.pad_v_cam, scene.pad_normal_cam)
+    o = [float(e @ rel) for e in frame]
+    d = []
+    for e in frame:
+        b = rt.T @ e
+        d.append((float(b[0]) * xn + float(b[1]) * yn + float(b[2])).astype(np.float64))
+    # cylinder x^2 + (z + R)^2 = R^2; nearer root
+    a2 = d[0] ** 2 + d[2] ** 2
+    b1 = 2.0 * (o[0] * d[0] + (o[2] + rad) * d[2])
+    c0 = o[0] ** 2 + (o[2] + rad) ** 2 - rad ** 2
+    disc = b1 * b1 - 4.0 * a2 * c0
+    hit = disc >= 0
+    lam = (-b1 - np.sqrt(np.maximum(disc, 0.0))) / (2.0 * a2)
+    x = o[0] + lam * d[0]
+    y = o[1] + lam * d[1]
+    z = o[2] + lam * d[2]
+    u = rad * np.arctan2(x, z + rad)
+    far = 10.0 * PAD_HALF_EXTENT_MM
+    return np.where(hit, u, far).astype(np.float32), np.where(hit, y, far).astype(np.float32)
+
+
 def _wound_cover(scene: Scene, r, t, rays: _Rays, raster: _WoundRaster, u: np.ndarray, v: np.ndarray, ss: int):
     """Supersampled wound coverage and depth at pixel resolution (only the wound's box is supersampled)."""
     import cv2
@@ -428,7 +474,7 @@ def _wound_cover(scene: Scene, r, t, rays: _Rays, raster: _WoundRaster, u: np.nd
     ys, xs = np.nonzero(inside)
     x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
     xn, yn = rays.at(int(x0), int(y0), int(x1 - x0), int(y1 - y0), ss)
-    su, sv = _plane_uv(scene, r, t, xn, yn)
+    su, sv = _surface_uv(scene, r, t, xn, yn)
     mx = np.clip((su - float(raster.u0)) * float(1 / WOUND_RASTER_MM) - 0.5, -4.0, cols + 4.0)
     my = np.clip((sv - float(raster.v0)) * float(1 / WOUND_RASTER_MM) - 0.5, -4.0, rows + 4.0)
     c = cv2.remap(raster.cover, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
@@ -457,7 +503,7 @@ def render_view(scene: Scene, camera: Literal["left", "right"], app: _Appearance
         k, d, r, t = cal.k2(), cal.d2(), cal.r(), cal.t_mm()
     rays = _Rays(k, d, (w, h))
     xn, yn = rays.at(0, 0, w, h, 1)
-    u, v = _plane_uv(scene, r, t, xn, yn)
+    u, v = _surface_uv(scene, r, t, xn, yn)
     del xn, yn
 
     lum = np.ones(u.shape, np.float32)
@@ -473,6 +519,8 @@ def render_view(scene: Scene, camera: Literal["left", "right"], app: _Appearance
         wtex = 1.0 + 0.12 * app.wound_tex.sample(u, v)[..., 0]
         wound = app.wound_rgb.astype(np.float32) * (wtex * (1.0 - 0.35 * depth))[..., None]
         rgb = rgb * (1 - cover[..., None]) + wound * cover[..., None]
+    off_pad = np.abs(u) > 2 * PAD_HALF_EXTENT_MM  # rays that miss a bent pad: dark background
+    rgb[off_pad] = BACKGROUND_RGB
     du, dv = u - float(app.light_uv[0]), v - float(app.light_uv[1])
     light = 0.72 + float(app.light_gain) * np.exp((du * du + dv * dv) * float(-0.5 / app.light_sigma ** 2))
     light += float(app.light_grad[0]) * u + float(app.light_grad[1]) * v
@@ -565,16 +613,22 @@ def _fits(scene: Scene, geom: WoundGeometry, bite: float, margin_px: float = 40.
 
 
 def make_pad(kind: WoundKind, seed: int, size: tuple[int, int] = (1280, 960), spacing_mm: float = 5.0, bite_mm: float = 5.0,
-             after: tuple[float, float] | None = None, name: str | None = None) -> Pad:
+             after: tuple[float, float] | None = None, name: str | None = None,
+             bend_radius_mm: float | None = None) -> Pad:
     """Render one synthetic pad.
 
     ``after=(closed_mm, gap_scale)`` renders the same pad (same seed) after
     stitching: the first ``closed_mm`` of the wound closed, the rest narrowed.
+    ``bend_radius_mm`` bends the pad around a cylinder (a non-planar pad).
     """
+    import dataclasses
+
     rng = np.random.default_rng(seed)
     geom_rng = np.random.default_rng([seed, 1])
     for _attempt in range(200):
         scene = make_scene(rng, size)
+        if bend_radius_mm is not None:
+            scene = dataclasses.replace(scene, bend_radius_mm=float(bend_radius_mm))
         n_st = int(geom_rng.integers(6, 11))
         length = spacing_mm * (n_st + LENGTH_REMAINDER_FRACTION)
         width = float(geom_rng.uniform(2.5, 7.0))
@@ -610,7 +664,8 @@ def make_pad(kind: WoundKind, seed: int, size: tuple[int, int] = (1280, 960), sp
         wound, stitches = None, []
     truth = SutureTruth(generator=stamp, seed=seed, spacing_mm=spacing_mm, bite_mm=bite_mm, distance_mm=scene.distance_mm,
                         baseline_mm=scene.calibration.baseline_mm(), pad_origin_cam_mm=scene.pad_origin_cam_mm.tolist(),
-                        pad_normal_cam=scene.pad_normal_cam.tolist(), wound=wound, stitches=stitches)
+                        pad_normal_cam=scene.pad_normal_cam.tolist(), bend_radius_mm=scene.bend_radius_mm,
+                        wound=wound, stitches=stitches)
     case = SutureCase(kind="suture", generator=stamp, images=ImagePair(left="left.png", right="right.png"),
                       calibration="calib.json", settings=SutureSettings(spacing_mm=spacing_mm, bite_mm=bite_mm))
     return Pad(name or f"{kind}-{seed}", case, scene.calibration, left, right, truth, scene, wound_geom)

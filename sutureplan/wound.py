@@ -84,7 +84,7 @@ def segment_image(bgr: np.ndarray, path: Path) -> ImageSegmentation:
 
 @dataclass(frozen=True)
 class MetricGrid:
-    """A top-down grid on the surface: cell (i, j) centre at origin + (u0 + i c) e1 + (v0 + j c) e2."""
+    """A top-down grid on the surface: cell (i, j) is the surface point over origin + (u0 + i c) e1 + (v0 + j c) e2."""
 
     surface: Surface
     e1: np.ndarray
@@ -95,8 +95,7 @@ class MetricGrid:
     score: np.ndarray  # (nv, nu) float32 redness sampled from the left image
 
     def to_cam(self, uv: np.ndarray) -> np.ndarray:
-        uv = np.asarray(uv, dtype=float)
-        return self.surface.origin_cam_mm + uv[..., :1] * self.e1 + uv[..., 1:2] * self.e2
+        return self.surface.lift(uv)
 
     def from_cam(self, p: np.ndarray) -> np.ndarray:
         d = np.asarray(p, dtype=float) - self.surface.origin_cam_mm
@@ -150,7 +149,7 @@ def metric_grid(seg: ImageSegmentation, surface: Surface, k: np.ndarray, d: np.n
     gu = lo[0] + cell * np.arange(nu)
     gv = lo[1] + cell * np.arange(nv)
     mu, mv = np.meshgrid(gu, gv)
-    cam = surface.origin_cam_mm + mu[..., None] * e1 + mv[..., None] * e2
+    cam = surface.lift(np.stack([mu, mv], axis=-1))
     px = project_left(cam.reshape(-1, 3), k, d).reshape(nv, nu, 2).astype(np.float32)
     score = cv2.remap(seg.score, np.ascontiguousarray(px[..., 0]), np.ascontiguousarray(px[..., 1]), cv2.INTER_LINEAR,
                       borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)

@@ -24,3 +24,10 @@ def plans(pads):
     from sutureplan.plan import plan_suture
 
     return {kind: plan_suture(load_case(folder)) for kind, (_pad, folder) in pads.items() if kind != "blank"}
+
+
+@pytest.fixture(scope="session")
+def bent_pad(tmp_path_factory):
+    """An irregular wound on a pad bent around a 150 mm cylinder (non-planar), and its case folder."""
+    pad = make_pad("irregular", 105, SIZE, bend_radius_mm=150.0)
+    return pad, write_pad(pad, tmp_path_factory.mktemp("suture_bent") / "bent")

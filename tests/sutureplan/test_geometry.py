@@ -45,3 +45,17 @@ def test_axis_project_inverts_at(s_query, angle):
     assert abs(axis.project(point[0]) - s_query) < 1e-6
     rev = axis.reversed()
     assert abs(rev.project(point[0]) - (40 - s_query)) < 1e-6
+
+
+@settings(max_examples=30, deadline=None)
+@given(q3=st.floats(-0.005, 0.005), q5=st.floats(-0.005, 0.005), q4=st.floats(-0.002, 0.002),
+       u=st.floats(-40, 40), v=st.floats(-40, 40))
+def test_ray_surface_intersection_inverts_lift(q3, q4, q5, u, v):
+    from sutureplan.stereo import Surface
+
+    n = np.array([0.1, -0.2, -1.0])
+    n /= np.linalg.norm(n)
+    surf = Surface(np.array([5.0, -3.0, 300.0]), n, 0.0, 1.0, 0, (0.3, 0.01, -0.02, q3, q4, q5))
+    p = surf.lift(np.array([u, v]))
+    hit = surf.intersect(p[None, :] / p[2])[0]
+    assert np.allclose(hit, p, atol=1e-6)

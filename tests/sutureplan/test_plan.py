@@ -183,3 +183,19 @@ def test_featureless_images_say_no_wound(pads, tmp_path):
         cv2.imwrite(str(folder / im), np.full((960, 1280, 3), 128, np.uint8))
     with pytest.raises(NoWoundError, match="left.png: no wound found"):
         plan_suture(load_case(folder))
+
+
+def test_bent_pad_uses_a_smooth_surface_and_meets_the_figures(bent_pad):
+    pad, folder = bent_pad
+    plan = plan_suture(load_case(folder)).plan
+    assert plan.surface.model == "quadratic" and plan.surface.height_coefficients is not None
+    result = compare(plan, pad.truth)
+    assert result["count_match"] and result["rms_mm"] < RMS_LIMIT_MM and result["spacing_error_mm"] < SPACING_LIMIT_MM, result
+    # stations are spacing_mm apart along the surface, not in the plane's projection: the
+    # chords between stations stay within the chord of a 5 mm arc on the bend
+    st = np.array([s.station_cam_mm for s in plan.stitches])
+    assert np.all(np.linalg.norm(np.diff(st, axis=0), axis=1) > plan.settings.spacing_mm - 0.1)
+
+
+def test_flat_pads_keep_the_plane(plans):
+    assert {p.plan.surface.model for p in plans.values()} == {"plane"}

@@ -93,3 +93,19 @@ def test_pads_are_deterministic():
 
     a, b = make_pad("irregular", 9, (320, 240)), make_pad("irregular", 9, (320, 240))
     assert np.array_equal(a.left_bgr, b.left_bgr) and np.array_equal(a.right_bgr, b.right_bgr) and a.truth == b.truth
+
+
+def test_bent_pad_is_an_isometry_of_the_sheet(bent_pad):
+    """Lengths and right angles in sheet coordinates are kept on the bent surface (so the truth holds on it)."""
+    pad, _ = bent_pad
+    sc = pad.scene
+    t = np.linspace(0, 1, 2001)[:, None]
+    for a, b in (((-30.0, 5.0), (30.0, 5.0)), ((0.0, -20.0), (10.0, 25.0))):
+        line = np.asarray(a) + t * (np.asarray(b) - np.asarray(a))
+        p = sc.pad_to_cam(line)
+        assert np.linalg.norm(np.diff(p, axis=0), axis=1).sum() == pytest.approx(np.linalg.norm(np.subtract(b, a)), rel=1e-6)
+    o = sc.pad_to_cam(np.array([12.0, 3.0]))
+    du = sc.pad_to_cam(np.array([12.001, 3.0])) - o
+    dv = sc.pad_to_cam(np.array([12.0, 3.001])) - o
+    assert abs(du @ dv) < 1e-9
+    assert pad.truth.bend_radius_mm == 150.0
