@@ -4,7 +4,7 @@ Prints the planner's wall time (median of repeats, after one warm-up run) and it
 process: one plain StereoSGBM pass at full resolution over the disparity range
 the calibration and the case's depth range allow (what a naive pipeline would
 spend on stereo alone). Also prints the accuracy against the ground truth for
-one pad of each kind. Issue 5 asks for under 2 s.
+one pad of each kind and for a bent (non-planar) pad. Issue 5 asks for under 2 s.
 
     .venv/bin/python benchmarks/bench_suture.py [--repeats 5]
 """
@@ -80,6 +80,17 @@ def main() -> int:
             c = compare(plan_suture(load_case(folder)).plan, pads[kind].truth)
             print(f"accuracy {kind:9s}: stitch RMS {c['rms_mm']:.3f} mm (max {c['max_mm']:.3f}), "
                   f"spacing error {c['spacing_error_mm']:.3f} mm, {c['stitches']}/{c['truth_stitches']} stitches")
+        bent = make_pad("irregular", 24, (1280, 960), bend_radius_mm=150.0)
+        bent_case = load_case(write_pad(bent, Path(tmp) / "bent"))
+        times = []
+        for _ in range(max(1, args.repeats // 2)):
+            t = time.perf_counter()
+            res = plan_suture(bent_case)
+            times.append(time.perf_counter() - t)
+        c = compare(res.plan, bent.truth)
+        print(f"bent pad (R 150 mm, irregular, {res.plan.surface.model} surface): {statistics.median(times):.3f} s, "
+              f"stitch RMS {c['rms_mm']:.3f} mm (max {c['max_mm']:.3f}), spacing error {c['spacing_error_mm']:.3f} mm, "
+              f"{c['stitches']}/{c['truth_stitches']} stitches")
     return 0
 
 
