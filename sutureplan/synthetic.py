@@ -161,13 +161,13 @@ def _normals(p: np.ndarray) -> np.ndarray:
     return np.stack([-t[:, 1], t[:, 0]], axis=1)
 
 
-def make_wound(kind: str, length_mm: float, width_mm: float, rng: np.random.Generator,
-               closed_mm: float = 0.0, gap_scale: float = 1.0) -> WoundGeometry:
-    """Centre line and half-width profile of a wound of the given kind, centred on the pad origin.
+def taper_mm(width_mm: float) -> float:
+    """Length over which a wound's width grows from zero at its tips."""
+    return max(1.5 * width_mm, 4.0)
 
-    ``closed_mm`` and ``gap_scale`` render the same wound after stitching: the
-    first ``closed_mm`` are closed and the rest is narrowed by ``gap_scale``.
-    """
+
+def make_wound(kind: str, length_mm: float, width_mm: float, rng: np.random.Generator) -> WoundGeometry:
+    """Centre line and half-width profile of a wound of the given kind, centred on the pad origin."""
     t = np.linspace(-0.5, 0.5, 4001)
     if kind == "straight":
         raw = np.stack([t, np.zeros_like(t)], axis=1)
@@ -203,15 +203,12 @@ def make_wound(kind: str, length_mm: float, width_mm: float, rng: np.random.Gene
     n = _normals(c)
     # ends taper linearly (a slice opened in the middle); irregular wounds
     # vary in width along the body, the variation fading out over the tapers
-    taper = max(1.5 * width_mm, 4.0)
+    taper = taper_mm(width_mm)
     ramp = np.minimum(1.0, np.minimum(s, length_mm - s) / taper)
     h = 0.5 * width_mm * ramp
     if kind == "irregular":
         lam, ph = rng.uniform(12.0, 20.0), rng.uniform(0, 2 * np.pi)
         h = h * (1.0 + 0.25 * np.sin(2 * np.pi * s / lam + ph) * ramp)
-    if closed_mm > 0 or gap_scale != 1.0:
-        ramp = np.clip((s - closed_mm) / taper, 0.0, 1.0)
-        h = h * gap_scale * ramp
     return WoundGeometry(kind, s, c, n, np.maximum(h, 0.0))
 
 
@@ -640,7 +637,7 @@ def make_pad(kind: WoundKind, seed: int, size: tuple[int, int] = (1280, 960), sp
     geom = orient_start(scene, geom)
     if after is not None:
         closed, scale = after
-        ramp = np.clip((geom.s_mm - closed) / max(1.5 * width, 4.0), 0.0, 1.0)
+        ramp = np.clip((geom.s_mm - closed) / taper_mm(width), 0.0, 1.0)
         geom = WoundGeometry(geom.kind, geom.s_mm, geom.centre_pad_mm, geom.normal_pad, geom.half_width_mm * scale * ramp)
     app = _appearance(np.random.default_rng([seed, 2]))
     if kind == "blank":
