@@ -26,9 +26,9 @@ of its robot for a candidate force (the step is linear in the force), charges it
 exactly the work that force will do over the step, and refuses (applies zero force) when the
 tank would fall below epsilon. The storage ``H_m + H_s + T_m + T_s`` (2.58) then satisfies
 Proposition 2's inequality (2.62) step by step, up to float rounding; every run logs it.
-The tanks are :mod:`execute.tank`'s (explicit state threaded through the loop; sigma of (2.7)
-is decided on the previous step's energy, so a tank may pass T_max by one step's dissipation);
-the requests, transfers and damping injection of (2.55)-(2.57) live here.
+The tanks are :mod:`execute.tank`'s (explicit state threaded through the loop), capped at
+T_max after every step (the surplus is dissipated); the requests, transfers and damping
+injection of (2.55)-(2.57) live here.
 """
 
 from __future__ import annotations
@@ -259,9 +259,25 @@ def _tissue_force(tp: TissueParams, st: _Tissue, x_s: np.ndarray, v_s: np.ndarra
 # Passivity layer: one side's tank step
 
 
+def _with(tank, **fields):
+    """The tank state with other fields (execute.tank's state is an immutable record)."""
+    return tank._replace(**fields) if hasattr(tank, "_replace") else replace(tank, **fields)
+
+
 def _with_sigma(tank, sigma: int):
-    """The tank state with another sigma (execute.tank's state is an immutable record)."""
-    return tank._replace(sigma=sigma) if hasattr(tank, "_replace") else replace(tank, sigma=sigma)
+    return _with(tank, sigma=sigma)
+
+
+def _capped(tank, tparams):
+    """Energy above T_max is not stored (dissipated: a passive operation, (2.7) in spirit).
+
+    execute.tank decides sigma on the previous energy and always adds what the interconnection
+    returns (a dissipative desired force fills the tank), so without this cap a tank can creep
+    past T_max.
+    """
+    if tank.energy_j <= tparams.upper_j:
+        return tank
+    return _with(tank, energy_j=tparams.upper_j, sigma=0)  # full: (2.56) forwards its dissipation
 
 
 def _tank_side(tparams, tank, send_j: float, f_des: np.ndarray, f_ext: np.ndarray,
@@ -443,7 +459,7 @@ def run_switch_experiment(coupling: str = "two-layer", params: SwitchParams | No
                 new_m = tk.tank_step(_with_sigma(new_m, sig_m), tparams, d_s, 0.0)
             new_m, new_s = tk.transfer(new_m, new_s, send_m, tparams)
             new_s, new_m = tk.transfer(new_s, new_m, send_s, tparams)
-            tank_m, tank_s = new_m, new_s
+            tank_m, tank_s = _capped(new_m, tparams), _capped(new_s, tparams)
             # damping injection: only when the other tank cannot help (last resort)
             rate = p.injection_rate_n_s_per_m_per_s * dt
             need_m = tank_m.energy_j < th.request_j and tank_s.energy_j < th.available_j

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from execute import master as mst
@@ -141,6 +141,9 @@ operators = st.builds(
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@example(offset=(0.0, 0.0, 0.0625), tank0=20.0, rate=1.0, seed=0,  # a full tank filled past T_max once
+         op=mst.OperatorParams(stiffness_n_per_m=59.0, damping_n_s_per_m=6.0, max_force_n=14.0, reaction_time_s=0.25,
+                               visual_gain_per_s=0.0, tremor_n=1.0, tremor_hz=11.0))
 @given(offset=offsets, op=operators, tank0=st.floats(1.05, 20.0), rate=st.floats(0.1, 20.0),
        seed=st.integers(0, 2**16))
 def test_proposition_2_holds_for_random_operators_and_offsets(offset, op, tank0, rate, seed):
@@ -149,9 +152,7 @@ def test_proposition_2_holds_for_random_operators_and_offsets(offset, op, tank0,
     # (2.62) step by step: dH <= F_h . dx_m + F_e . dx_s
     assert np.all(r.balance_residual_j <= tp.BALANCE_TOL_J)
     assert np.all(r.tank_master_j > p.tank.epsilon_j) and np.all(r.tank_slave_j > p.tank.epsilon_j)
-    # (2.7) decides sigma on the previous energy: T_max may be passed by one step's dissipation
-    one_step_j = 0.05
-    assert np.all(r.tank_master_j <= p.tank.max_j + one_step_j) and np.all(r.tank_slave_j <= p.tank.max_j + one_step_j)
+    assert np.all(r.tank_master_j <= p.tank.max_j) and np.all(r.tank_slave_j <= p.tank.max_j)
     # while alpha = 0 no force reaches the slave, so it does not move before alignment
     k_sw = int(round(p.t_switch_s / p.dt_s))
     assert np.all(r.f_s_n[r.alpha == 0.0] == 0.0)
