@@ -311,9 +311,12 @@ def plan_case(case: CryoCase, anatomy: Anatomy | None = None, *, planner: str = 
         if gaps == 0:
             result = (ev, holes)
             break
-        safety += p["coverage_safety_step_mm"]
         if retry == int(p["coverage_retries"]):
-            result = None
+            # the fine check is stricter than coverage (it adds fine_check_grow_mm): let the verifier judge
+            diag["fine_check_gaps_left"] = gaps
+            result = (ev, holes)
+            break
+        safety += p["coverage_safety_step_mm"]
     diag["fcl_queries"] = problem.checker.queries if problem is not None else 0
     if result is None:
         blocking, details = _blocking(problem, attempts, case, reach)
