@@ -191,6 +191,7 @@ class AdmittanceLoop:
     plan_path: Callable | None = None  # (start_pos, start_dir, goal_pos, goal_dir) -> waypoints or None
     distance_fn: Callable | None = None  # (tip_m, shaft_points_m) -> (name, distance_m, clearance_m)
     configure: Callable[[str], None] | None = None  # per-state reconfiguration (planner obstacles, distances)
+    on_needle_left: Callable | None = None  # (site, tip_m): a released needle stays in the patient
     scenario: Scenario = field(default_factory=Scenario)
     mon: Limits_ = field(default_factory=Limits_)
     sensor_noise_n: float = 0.01  # ATI Nano17 class, 1 sigma
@@ -322,11 +323,23 @@ class AdmittanceLoop:
         self._set_stiffness(state)
         if self.configure is not None:
             self.configure(state)
+        retreat = None
+        if event == "needle_released":
+            # the needle stays in the patient; the empty holder backs out along its axis first
+            left = self._current()
+            retreat = left.task.entry_robot_m - (self.approach_offset_m + 0.05) * left.task.direction_robot
+            if self.on_needle_left is not None:
+                self.on_needle_left(left, np.array(self._tip.xpos))
+            self.needle_i += 1
+            self.mounted = False
+            self.weight_on = False
+            self.tstate = tis.TissueState()
+            self._prev_depth = None
         site = self._current()
         task = site.task
         if state == "move_to_needle_change":
             self.mounted = False
-            self._plan_and_move(self.needle_change_m, np.array([0.0, 0.0, -1.0]))
+            self._plan_and_move(self.needle_change_m, np.array([0.0, 0.0, -1.0]), via=retreat)
         elif state == "wait_mount":
             self._hold()
             self.pending.append((self.t + 0.5 * self.surgeon_delay_s, "_weight_on"))
@@ -346,29 +359,28 @@ class AdmittanceLoop:
         elif state == "stopped":
             self._hold()
             self._record_tip()
-            if self.needle_i + 1 < len(self.needles):
-                self.sup.set_flag("more_needles", self.needle_i + 2 < len(self.needles))
+            self.sup.set_flag("more_needles", self.needle_i + 1 < len(self.needles))
             self.pending.append((self.t + self.surgeon_delay_s, "needle_released"))
         elif state in ("exception", "teleoperated", "home", "done", "aborted"):
             self._hold()
-        if event == "needle_released":
-            self.needle_i += 1
-            self.mounted = False
-            self.weight_on = False
-            self.tstate = tis.TissueState()
 
-    def _plan_and_move(self, goal, goal_dir):
+    def _plan_and_move(self, goal, goal_dir, via=None):
+        """A collision-free path from the current pose (after a straight ``via`` retreat, if given)."""
         start = self.x_d.copy()
+        head_pts, head_dirs = [], []
+        if via is not None:
+            head_pts, head_dirs = [start], [self.u_d]
+            start = np.asarray(via, float)
         if self.plan_path is not None:
             path = self.plan_path(start, self.u_d, goal, goal_dir)
             if path is None:
                 self.pending.append((self.t, "plan_failed"))
                 self._hold()
                 return
-            pts, dirs = path
+            pts, dirs = list(path[0]), list(path[1])
         else:
             pts, dirs = [start, goal], [self.u_d, goal_dir]
-        self._start_move(pts, dirs, self.limits)
+        self._start_move(head_pts + pts, head_dirs + dirs, self.limits)
 
     def _record_tip(self):
         site = self._current()

@@ -79,6 +79,7 @@ class MotionPlanner:
     reach: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None  # wrist-centre travel
     seed: int = 0
     n_checks: int = 0
+    holding_needle: bool = True  # False between a release and the next mount: the tool is the holder only
 
     def enable(self, name: str, flag: bool) -> None:
         for o in self.obstacles:
@@ -96,8 +97,10 @@ class MotionPlanner:
         u = np.asarray(u, float) / np.linalg.norm(u)
         L = self.needle_length_m
         R = rot_z_to(u)
-        needle = fcl.CollisionObject(fcl.Capsule(TOOL_RADIUS_M, L), fcl.Transform(R, tip - 0.5 * L * u))
         holder = fcl.CollisionObject(fcl.Cylinder(HOLDER_RADIUS_M, HOLDER_LENGTH_M), fcl.Transform(R, tip - (L + 0.5 * HOLDER_LENGTH_M) * u))
+        if not self.holding_needle:
+            return (holder,)
+        needle = fcl.CollisionObject(fcl.Capsule(TOOL_RADIUS_M, L), fcl.Transform(R, tip - 0.5 * L * u))
         return needle, holder
 
     def clearance(self, tip, u) -> tuple[str | None, float]:

@@ -243,6 +243,7 @@ def execute_plan(plan_path, case_path, out: Path, scenario: str = "nominal", see
             plan_path=plan_path_fn,
             distance_fn=world.distance_fn,
             configure=world.configure_for_state,
+            on_needle_left=world.add_left_needle,
             teleop_on_miss=teleop is not None,
         )
         loop.run(max_s=120.0 + 60.0 * len(world.sites))

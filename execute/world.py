@@ -45,6 +45,18 @@ class World:
             self.planner.set_min_distance("skin", 0.02)
         elif state == "approach":
             self.planner.set_min_distance("skin", 0.005)
+            self.planner.holding_needle = True
+
+    def add_left_needle(self, site, tip_m) -> None:
+        """A released needle stays in the patient: its shaft becomes an obstacle for the holder."""
+        from execute.scene import NEEDLE_LENGTH_M
+
+        u = site.task.direction_robot
+        tip = np.asarray(tip_m, float)
+        self.planner.holding_needle = False
+        self.planner.obstacles.append(
+            capsule_obstacle(f"needle_{site.task.index}", "obstacle", tip - NEEDLE_LENGTH_M * u, tip, 0.001)
+        )
 
     def distance_fn(self, tip_m, back_m):
         """(name, distance_m, clearance_m) of the forbidden structure nearest the needle shaft
