@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import yaml
@@ -135,3 +137,25 @@ def test_recovery_cannot_re_enter_the_pull_with_a_slack_thread():
     sup.set_flag("thread_tensioned", False)
     sup.send("resume_autonomous", 6.0)
     assert sup.state == "resuming"
+
+
+PAD = Path(__file__).resolve().parents[2] / "datasets" / "suture_pads" / "straight-00"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not PAD.exists(), reason="bundled suture pad not present")
+def test_a_plan_from_the_suture_planner_executes():
+    """The stage contract end to end: sutureplan's plan of the bundled pad, then the task."""
+    from sutureplan.case import load_case
+    from sutureplan.plan import plan_suture
+
+    plan = plan_suture(load_case(PAD)).plan
+    r = stk.run_suture_plan(plan, teleop=False, seed=0, max_stitches=2)
+    assert r.final_state == "done" and len(r.bites) == 4
+    bites = stk.load_bites(plan)
+    # the base frame sees the pad about level: normal near +z, stitch points near z = 0.3 m - depth
+    assert bites[0].normal[2] > 0.9
+    depth_m = plan.stitches[0].station_cam_mm[2] * 1e-3
+    assert bites[0].station_m[2] == pytest.approx(0.30 - depth_m, abs=1e-9)
+    spacing = np.linalg.norm(bites[2].station_m - bites[0].station_m)
+    assert spacing == pytest.approx(plan.settings.spacing_mm * 1e-3, rel=0.2)
