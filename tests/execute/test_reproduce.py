@@ -58,6 +58,13 @@ def test_mcap_has_the_channels_and_schemas(admittance):
     for t in ("/controller/tank", "/controller/setpoint", "/sensor/wrench", "/supervisor/state", "/monitor"):
         assert topics.get(t, 0) > 0, t
     assert topics["/supervisor/state"] == len(res.events)
+    # a complete file: the official reader finds the summary, the counts match, no schema id 0
+    from mcap.reader import make_reader
+
+    with open(out / "run.mcap", "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary.statistics.message_count == sum(topics.values())
+    assert all(sid != 0 for sid in summary.schemas) and all(c.schema_id != 0 for c in summary.channels.values())
 
 
 def test_mcap_cut_short_is_readable_up_to_the_cut(admittance, tmp_path):
@@ -137,3 +144,30 @@ def test_golden_execution_json(admittance):
     assert got == want, "stale golden (python -m execute.golden):\n" + "".join(
         difflib.unified_diff(want.splitlines(True), got.splitlines(True), "golden", "now", n=1)
     )
+
+
+@pytest.mark.slow
+def test_every_needle_of_a_plan_is_run():
+    """Two needles on the layered phantom: the chart loops back to the needle change, the
+    released needle is reported left in place, and both tips reach their targets."""
+    from execute.constants import CONTROL_DT_S
+    from execute.loop import AdmittanceLoop
+    from execute.reproduce import ADMITTANCE_STIFFNESS, admittance_phantom_site
+    from execute.scene import isur_scene
+    from execute.sim import Physics
+    from execute.trajectory import Limits
+
+    sites = [admittance_phantom_site(entry_m=(0.0, 0.0, 0.05)), admittance_phantom_site(entry_m=(0.03, 0.0, 0.05))]
+    from dataclasses import replace
+
+    sites[1] = replace(sites[1], task=replace(sites[1].task, index=1))
+    left = []
+    loop = AdmittanceLoop(physics=Physics.from_xml(isur_scene(CONTROL_DT_S), CONTROL_DT_S), needles=sites,
+                          stiffness=ADMITTANCE_STIFFNESS, contact_offset_m=-0.003, limits=Limits(0.05, 0.1),
+                          on_needle_left=lambda site, tip: left.append(site.task.index))
+    loop.run(max_s=150.0)
+    states = [e["to"] for e in loop.events]
+    assert states.count("stopped") == 2 and states[-1] == "done"
+    assert left == [0, 1]
+    assert [t["needle"] for t in loop.tips] == [0, 1]
+    assert all(t["tip_error_mm"] < 1.5 and t["in_tumor"] for t in loop.tips)
