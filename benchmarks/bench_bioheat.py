@@ -12,9 +12,9 @@
    phantom kidney_box_t1 with its plan's needle and a second one 8 mm beside it, or a
    20 mm synthetic tumour if the phantom is absent), default protocol (10/5/10 min),
    with the RKL2 schedule. Goal under 60 s, aim 20 s.
-4. Accuracy of that schedule against forward Euler on the same plan at 1 mm (forward
-   Euler at 0.5 mm would take too long): isotherm volumes, Dice of the lethal region,
-   tumour fraction, largest lowest-temperature difference.
+4. Accuracy of that schedule against forward Euler, same plan at 1 mm (forward Euler at
+   0.5 mm would take too long): isotherm volumes, Dice of the lethal region, tumour
+   fraction, margin, largest lowest-temperature difference.
 
 The machine's load average is printed: other processes on the two cores slow every figure.
 """
@@ -165,8 +165,9 @@ def main() -> int:
         r = check.check_geometry(target, others, probes, spacing_m=5e-4)
         wall = time.perf_counter() - t0
         m = r.metrics
+        box = r.metrics["solve_box_shape"]
         print(f"[check] {label}: grid {r.grid.shape} = {r.grid.size / 1e6:.2f} M voxels at 0.5 mm, "
-              f"tumour + 2 cm, 25 min protocol")
+              f"tumour + 2 cm, 25 min protocol, solved on {box}")
         print(f"  RKL2: {r.steps} super steps, {r.rhs_evaluations} evaluations "
               f"(forward Euler would need {int(np.ceil(Protocol().total_s / (0.9 * solver.stable_dt_s(solver.medium_from_labels(r.labels, r.tissues), 5e-4))))})")
         print(f"  time to check {wall:.1f} s  (goal 60 s: {wall / 60:.2f}x of it; aim 20 s: {wall / 20:.2f}x)")
@@ -176,12 +177,13 @@ def main() -> int:
     if not args.skip_accuracy:
         prot = Protocol()
         out = {}
-        for scheme in ("explicit", "rkl2"):
+        for scheme, reach in (("explicit", None), ("rkl2", None)):
             t0 = time.perf_counter()
-            out[scheme] = check.check_geometry(target, others, probes, spacing_m=1e-3, scheme=scheme, protocol=prot)
+            out[scheme] = check.check_geometry(target, others, probes, spacing_m=1e-3, scheme=scheme, protocol=prot,
+                                               reach_m=reach)
             out[scheme + "_s"] = time.perf_counter() - t0
         a, b = out["explicit"], out["rkl2"]
-        print(f"[accuracy] RKL2 schedule vs forward Euler, same plan at 1 mm, 25 min protocol")
+        print(f"[accuracy] RKL2 schedule vs forward Euler, grid {a.grid.shape}, same plan at 1 mm, 25 min protocol")
         print(f"  forward Euler {a.rhs_evaluations} evaluations in {out['explicit_s']:.1f} s; RKL2 {b.rhs_evaluations} in "
               f"{out['rkl2_s']:.1f} s ({out['explicit_s'] / out['rkl2_s']:.2f}x faster)")
         for iso in (-40.0, -20.0, 0.0):

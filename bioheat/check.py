@@ -33,6 +33,14 @@ DEFAULT_MARGIN_M = 0.02
 ISOTHERMS_C = (-40.0, -20.0, 0.0)
 #: Ice edge used for "frozen" volumes (C): the 0 C isotherm, as seen on CT.
 FROZEN_C = 0.0
+#: Reach of the solve box around the probes' freezing segments (m); None solves the whole grid (the default).
+#: Beyond the box the tissue stays at body temperature, and the check widens the box whenever its edge
+#: cools. Measured on the kidney phantom at 1 mm (two probes, 25 min): with 10 mm reach the box edge cooled
+#: by 18.8 C and the 0 C volume came out 19 % small, because heat diffuses some 15 mm beyond the ice in
+#: weakly perfused tissue; so the box only pays off in strongly perfused tissue.
+DEFAULT_REACH_M = None
+#: Largest drop of the lowest temperature on the solve box's inner faces (C) accepted before widening it.
+SOLVE_BOX_MAX_DROP_C = 1.0
 #: Points per chunk in brute-force nearest-point searches (bounds memory to ~100 MB).
 NEAREST_CHUNK = 2048
 
@@ -98,7 +106,8 @@ def probes_from_plan(case, plan) -> list[ProbeGeometry]:
 
 def check_plan(case, anatomy, plan, *, spacing_m: float = DEFAULT_SPACING_M, margin_m: float = DEFAULT_MARGIN_M,
                protocol: Protocol = Protocol(), lethal_isotherm_c: float = LETHAL_ISOTHERM_C, scheme: str = "rkl2",
-               tissues: dict[str, Tissue] | None = None, progress=None) -> BioheatResult:
+               tissues: dict[str, Tissue] | None = None, reach_m: float | None = DEFAULT_REACH_M,
+               progress=None) -> BioheatResult:
     """Simulate ``plan`` on ``case``/``anatomy`` (cryoplan types); see ``check_geometry``."""
     if not plan.needles:
         raise BioheatInputError(f"plan for {plan.case_id}: no needles")
@@ -107,15 +116,23 @@ def check_plan(case, anatomy, plan, *, spacing_m: float = DEFAULT_SPACING_M, mar
     target, others = regions_from_anatomy(anatomy)
     return check_geometry(target, others, probes_from_plan(case, plan), spacing_m=spacing_m, margin_m=margin_m,
                           protocol=protocol, lethal_isotherm_c=lethal_isotherm_c, scheme=scheme, tissues=tissues,
-                          healthy_shell_m=case.constraints.healthy_shell_mm * 1e-3, progress=progress)
+                          healthy_shell_m=case.constraints.healthy_shell_mm * 1e-3, reach_m=reach_m,
+                          progress=progress)
 
 
 def check_geometry(target: Region, others: Sequence[Region], probes: Sequence[ProbeGeometry], *,
                    spacing_m: float = DEFAULT_SPACING_M, margin_m: float = DEFAULT_MARGIN_M,
                    protocol: Protocol = Protocol(), lethal_isotherm_c: float = LETHAL_ISOTHERM_C,
                    scheme: str = "rkl2", tissues: dict[str, Tissue] | None = None,
-                   healthy_shell_m: float = 0.01, phase: PhaseChange = PhaseChange(), progress=None) -> BioheatResult:
-    """Voxelise, simulate the protocol, and measure the lowest-temperature field."""
+                   healthy_shell_m: float = 0.01, phase: PhaseChange = PhaseChange(),
+                   reach_m: float | None = DEFAULT_REACH_M, progress=None) -> BioheatResult:
+    """Voxelise, simulate the protocol, and measure the lowest-temperature field.
+
+    The metrics cover the whole grid (tumour + ``margin_m``); the equation is solved
+    on the part of it within ``reach_m`` of the probes' freezing segments (None: the
+    whole grid), at body temperature beyond. If the solve box's inner faces cooled by
+    more than ``SOLVE_BOX_MAX_DROP_C``, the reach grows 1.5x and the solve is redone.
+    """
     t_start = time.perf_counter()
     if not (-145.0 <= lethal_isotherm_c <= 0.0) and lethal_isotherm_c > protocol.probe_c:
         raise BioheatInputError(f"lethal isotherm {lethal_isotherm_c} C must lie between the probe temperature and 0 C")
@@ -137,24 +154,78 @@ def check_geometry(target: Region, others: Sequence[Region], probes: Sequence[Pr
     if not target_mask.any():
         raise BioheatInputError(f"target {target.name}: no voxel centre inside its mesh at {spacing_m * 1e3:g} mm")
     held = probe_mask(grid, probes)
-    medium = solver.medium_from_labels(labels, tissue_list, phase, BODY_TEMPERATURE_C)
-    dt_stable = solver.stable_dt_s(medium, spacing_m)
-    segments = solver.make_schedule(protocol.as_phases(), dt_stable, scheme)
     centre = np.round(grid.ijk_from_ras_m(target.vertices_ras_m.mean(axis=0))[0]).astype(int)
-    record_ijk = tuple(int(np.clip(c, 0, n - 1)) for c, n in zip(centre, grid.shape))
-    log.info("bioheat: grid %s at %.3g mm, %d probe voxels, %d steps, %d evaluations", grid.shape, spacing_m * 1e3,
-             int(held.sum()), segments.total_steps, segments.rhs_evaluations)
-    if progress:
-        progress(0, f"simulating {protocol.total_s / 60:g} min on {grid.size / 1e6:.2f} M voxels")
-    res = solver.solve(grid, medium, BODY_TEMPERATURE_C, segments, hold_mask=held, hold_c=protocol.probe_c,
-                       boundary="fixed", scheme=scheme, record_ijk=record_ijk)
-    tmin = res.temperature_min_c
+    record_full = tuple(int(np.clip(c, 0, n - 1)) for c, n in zip(centre, grid.shape))
+    reach = reach_m
+    while True:
+        box = _solve_box(grid, held, reach)
+        sub = Grid(tuple(int(h - l) for l, h in box), spacing_m,
+                   tuple(grid.origin_ras_m[d] + box[d][0] * spacing_m for d in range(3)))
+        sl = tuple(slice(l, h) for l, h in box)
+        medium = solver.medium_from_labels(labels[sl], tissue_list, phase, BODY_TEMPERATURE_C)
+        segments = solver.make_schedule(protocol.as_phases(), solver.stable_dt_s(medium, spacing_m), scheme)
+        record_ijk = tuple(int(np.clip(c - l, 0, h - l - 1)) for c, (l, h) in zip(record_full, box))
+        log.info("bioheat: grid %s at %.3g mm, solved on %s (reach %s mm), %d probe voxels, %d steps, "
+                 "%d evaluations", grid.shape, spacing_m * 1e3, sub.shape, reach and round(reach * 1e3), int(held.sum()),
+                 segments.total_steps, segments.rhs_evaluations)
+        if progress:
+            progress(0, f"simulating {protocol.total_s / 60:g} min on {sub.size / 1e6:.2f} M voxels")
+        res = solver.solve(sub, medium, BODY_TEMPERATURE_C, segments, hold_mask=held[sl], hold_c=protocol.probe_c,
+                           boundary="fixed", scheme=scheme, record_ijk=record_ijk)
+        drop = _inner_face_drop_c(res.temperature_min_c, box, grid.shape)
+        if drop <= SOLVE_BOX_MAX_DROP_C or all(l == 0 and h == n for (l, h), n in zip(box, grid.shape)):
+            break
+        log.info("bioheat: the solve box's edge cooled by %.2f C: widening its reach", drop)
+        reach *= 1.5
+    tmin = np.full(grid.shape, BODY_TEMPERATURE_C, np.float32)
+    tmin[sl] = res.temperature_min_c
+    records = _embed_records(res.records, box, grid.shape, record_full)
     metrics = measure(grid, tmin, labels, target, ordered, target_mask, lethal_isotherm_c, healthy_shell_m)
     runtime = time.perf_counter() - t_start
     metrics["runtime_s"] = runtime
+    metrics["solve_box_shape"] = list(sub.shape)
+    metrics["solve_box_edge_drop_c"] = drop
     return BioheatResult(grid, labels, tuple(t.name for t in tissue_list), tuple(r.name for r in ordered), target_mask,
-                         held, tmin, res.record_times_s, res.records, record_ijk, metrics, tuple(tissue_list), protocol,
+                         held, tmin, res.record_times_s, records, record_full, metrics, tuple(tissue_list), protocol,
                          lethal_isotherm_c, scheme, res.steps, res.rhs_evaluations, runtime)
+
+
+def _solve_box(grid: Grid, held: np.ndarray, reach_m: float | None) -> tuple[tuple[int, int], ...]:
+    """Index ranges [lo, hi) of the probes' bounding box grown by ``reach_m``, clipped to the grid."""
+    if reach_m is None:
+        return tuple((0, n) for n in grid.shape)
+    idx = np.argwhere(held)
+    pad = int(np.ceil(reach_m / grid.spacing_m))
+    lo = np.maximum(idx.min(axis=0) - pad, 0)
+    hi = np.minimum(idx.max(axis=0) + pad + 1, grid.shape)
+    return tuple((int(l), int(h)) for l, h in zip(lo, hi))
+
+
+def _inner_face_drop_c(tmin_sub: np.ndarray, box, full_shape) -> float:
+    """How far below body temperature the solve box's faces inside the grid went (C); 0 if none are inside."""
+    drops = [0.0]
+    for d, ((l, h), n) in enumerate(zip(box, full_shape)):
+        for side, inner in ((0, l > 0), (-1, h < n)):
+            if inner:
+                face = np.take(tmin_sub, side, axis=d)
+                drops.append(float(BODY_TEMPERATURE_C - face.min()))
+    return max(drops)
+
+
+def _embed_records(records, box, full_shape, record_full):
+    """Slices of the solve box back into full-grid slices (body temperature outside the box)."""
+    if not records:
+        return records
+    out = []
+    for axis, rec in enumerate(records):
+        others = [d for d in range(3) if d != axis]
+        full = np.full((rec.shape[0], full_shape[others[0]], full_shape[others[1]]), BODY_TEMPERATURE_C, np.float32)
+        (l0, h0), (l1, h1) = box[others[0]], box[others[1]]
+        l, h = box[axis]
+        if l <= record_full[axis] < h:
+            full[:, l0:h0, l1:h1] = rec
+        out.append(full)
+    return tuple(out)
 
 
 def measure(grid: Grid, tmin: np.ndarray, labels: np.ndarray, target: Region, ordered: Sequence[Region],

@@ -63,7 +63,7 @@ def write_outputs(result: BioheatResult, out: Path, *, case_id: str | None = Non
         name = isotherm_file_name(iso)
         if len(faces):
             write_stl_mm(out / name, verts, faces)
-            files[f"isotherm_{iso:g}c"] = name
+            files[name.removesuffix(".stl")] = name
     if figure:
         plot(result, out / FIGURE_NAME)
         files["figure"] = FIGURE_NAME

@@ -303,7 +303,7 @@ class Segments:
 
 
 def make_schedule(phases: Sequence[tuple[float, bool]], dt_stable: float, scheme: str = "rkl2", *,
-                  record_every_s: float = 30.0, dt_max_s: float = 8.0, growth: float = 0.1,
+                  record_every_s: float = 30.0, dt_max_s: float = 20.0, growth: float = 0.1,
                   refinements: int = 5) -> Segments:
     """Time steps for ``(duration_s, hold_active)`` phases.
 

@@ -56,11 +56,15 @@ def bioheat() -> None:
               help="Probe surface temperature during freezes (C).")
 @click.option("--scheme", type=click.Choice(["rkl2", "explicit"]), default="rkl2", show_default=True,
               help="Time stepping: RKL2 super steps or forward Euler (slow reference).")
+@click.option("--reach-mm", default=0.0, show_default=True, type=click.FloatRange(0.0, 100.0),
+              help="Solve only within this distance of the probes (body temperature beyond; widened "
+                   "automatically when the box edge cools); 0 solves the whole grid.")
 @click.option("--no-figure", is_flag=True, help="Skip the figure.")
 @force_option
 @json_option
 def run(case_path: Path, plan_file: Path, out: Path, spacing_mm: float, margin_mm: float, lethal_c: float,
-        protocol_text: str, probe_c: float, scheme: str, no_figure: bool, force: bool, as_json: bool) -> None:
+        protocol_text: str, probe_c: float, scheme: str, reach_mm: float, no_figure: bool, force: bool,
+        as_json: bool) -> None:
     """Simulate PLAN's probes on CASE and measure the iceball against the tumour.
 
     Writes bioheat.json (tumour fraction below the lethal isotherm, margin,
@@ -88,7 +92,8 @@ def run(case_path: Path, plan_file: Path, out: Path, spacing_mm: float, margin_m
         anatomy = load_anatomy(case)
         with progress("bioheat", total=None) as advance:
             result = check_plan(case, anatomy, plan, spacing_m=spacing_mm * 1e-3, margin_m=margin_mm * 1e-3,
-                                protocol=protocol, lethal_isotherm_c=lethal_c, scheme=scheme, progress=advance)
+                                protocol=protocol, lethal_isotherm_c=lethal_c, scheme=scheme,
+                                reach_m=reach_mm * 1e-3 if reach_mm > 0 else None, progress=advance)
         report = write_outputs(result, tmp, case_id=case.case_id, plan_file=str(plan_file),
                                n_probes=len(plan.needles), figure=not no_figure)
     data = report.model_dump(mode="json")
