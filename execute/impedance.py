@@ -50,7 +50,7 @@ class ImpedanceMemory(NamedTuple):
 
 
 class ImpedanceInfo(NamedTuple):
-    wx_t_n: np.ndarray  # w * x_t, the tank-implemented force
+    wx_t_n: tuple[float, ...]  # w * x_t, the tank-implemented force
     applied: bool
     dissipated_j: float  # settled for the previous period
     paid_j: float  # settled for the previous period
@@ -89,6 +89,8 @@ def impedance_wrench(
     kv = stiffness_v_n_per_m.tolist() if isinstance(stiffness_v_n_per_m, np.ndarray) else list(stiffness_v_n_per_m)
     d, kc = params.damping_n_s_per_m, params.stiffness_c_n_per_m
     n = len(e)
+    if n == 3:
+        return _wrench3(e, de, xdd_d_m_per_s2, inertia, tank, mem, d, kc, tank_params, kv, dt_s)
     dissipated, paid = settle(mem, e, kc)
     if tank_params.enabled:
         tank = tank_step(tank, tank_params, dissipated, paid)
@@ -102,4 +104,28 @@ def impedance_wrench(
     if inertia is not None:
         f = f + inertia @ np.asarray(xdd_d_m_per_s2, dtype=float)
     new_mem = ImpedanceMemory(e_m=e, damping_force_n=fd, wx_t_n=wxt)
-    return f, tank, new_mem, ImpedanceInfo(wx_t_n=np.array(wxt), applied=applied, dissipated_j=dissipated, paid_j=paid)
+    return f, tank, new_mem, ImpedanceInfo(wx_t_n=tuple(wxt), applied=applied, dissipated_j=dissipated, paid_j=paid)
+
+
+def _wrench3(e, de, xdd_d, inertia, tank, mem, d, kc, tank_params, kv, dt_s):
+    """The same law unrolled for three axes (the 1 kHz loop's case; identical arithmetic)."""
+    if mem.e_m is None:
+        dissipated = paid = 0.0
+    else:
+        p, fdp, wp = mem.e_m, mem.damping_force_n, mem.wx_t_n
+        d0, d1, d2 = e[0] - p[0], e[1] - p[1], e[2] - p[2]
+        dissipated = (fdp[0] * d0 - 0.5 * kc[0] * d0 * d0) + (fdp[1] * d1 - 0.5 * kc[1] * d1 * d1) + (fdp[2] * d2 - 0.5 * kc[2] * d2 * d2)
+        paid = wp[0] * d0 + wp[1] * d1 + wp[2] * d2
+    if tank_params.enabled:
+        tank = tank_step(tank, tank_params, dissipated, paid)
+    w0, w1, w2 = -kv[0] * e[0], -kv[1] * e[1], -kv[2] * e[2]
+    applied = True
+    if not tank_can_pay(tank, tank_params, 2.0 * dt_s * (w0 * de[0] + w1 * de[1] + w2 * de[2])):
+        w0 = w1 = w2 = 0.0
+        applied = False
+    fd = (d[0] * de[0], d[1] * de[1], d[2] * de[2])
+    f = np.array((-fd[0] - kc[0] * e[0] + w0, -fd[1] - kc[1] * e[1] + w1, -fd[2] - kc[2] * e[2] + w2))
+    if inertia is not None:
+        f = f + inertia @ np.asarray(xdd_d, dtype=float)
+    wxt = (w0, w1, w2)
+    return f, tank, ImpedanceMemory(e, fd, wxt), ImpedanceInfo(wxt, applied, dissipated, paid)

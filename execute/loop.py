@@ -717,7 +717,7 @@ def run_impedance(
             run.applied.append(info.applied)
             if mlog is not None:
                 t_ns = physics.time_ns
-                mlog.write("/controller/tank", t_ns, {"energy_j": tank.energy_j, "sigma": tank.sigma, "w": info.wx_t_n.tolist(), "applied": info.applied, "k_v_n_per_m": kv})
+                mlog.write("/controller/tank", t_ns, {"energy_j": tank.energy_j, "sigma": tank.sigma, "w": list(info.wx_t_n), "applied": info.applied, "k_v_n_per_m": kv})
                 mlog.write("/controller/setpoint", t_ns, {"x_d_m": xd, "x_ref_m": xd, "x_m": x})
                 mlog.write("/sensor/wrench", t_ns, {"force_n": f_meas, "torque_nm": [0.0, 0.0, 0.0], "valid": True})
         run.k_steps = k + 1
