@@ -9,15 +9,14 @@ from hypothesis import strategies as st
 from sutureplan.wound import WoundAxis, left_normals, resample, smooth_curve
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=20, deadline=None)
 @given(a=st.floats(-0.05, 0.05), b=st.floats(-0.5, 0.5), c=st.floats(-5, 5), sigma=st.floats(0.5, 3.0))
 def test_local_quadratic_smoothing_keeps_quadratics(a, b, c, sigma):
-    x = np.linspace(-20, 20, 161)
-    p = np.stack([x, a * x * x + b * x + c], axis=1)
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    """Local quadratic regression reproduces any curve quadratic in its parameter, ends included."""
+    s = np.linspace(0.0, 40.0, 161)
+    p = np.stack([a * s * s + b * s + c, -0.5 * a * s * s + 2 * b * s - c], axis=1)
     out = smooth_curve(s, p, sigma)
-    # exact on quadratics in s; y(x) is quadratic in x, x(s) nearly linear: tiny residual
-    assert np.max(np.abs(out - p)) < 0.02
+    assert np.max(np.abs(out - p)) < 1e-8
 
 
 @settings(max_examples=30, deadline=None)
