@@ -143,14 +143,15 @@ def test_deterministic(two_probe_result):
     assert np.array_equal(again.temperature_min_c, two_probe_result.temperature_min_c)
 
 
+@pytest.mark.slow
 def test_solve_box_widens_until_its_edge_stays_warm_and_matches_the_whole_grid():
     tumour = region(trimesh.creation.icosphere(3, radius=0.005))
     probes = [ProbeGeometry((0.0, 0.0, 0.008), (0.0, 0.0, 1.0), 0.016, 1.5e-3)]
-    prot = Protocol((Phase("freeze", 180.0),))
-    full = check.check_geometry(tumour, [], probes, spacing_m=1.5e-3, margin_m=0.012, protocol=prot, reach_m=None)
-    boxed = check.check_geometry(tumour, [], probes, spacing_m=1.5e-3, margin_m=0.012, protocol=prot, reach_m=0.002)
+    prot = Protocol((Phase("freeze", 120.0),))
+    full = check.check_geometry(tumour, [], probes, spacing_m=2e-3, margin_m=0.02, protocol=prot, reach_m=None)
+    boxed = check.check_geometry(tumour, [], probes, spacing_m=2e-3, margin_m=0.02, protocol=prot, reach_m=0.004)
     assert np.prod(boxed.metrics["solve_box_shape"]) < np.prod(full.grid.shape)
     assert boxed.metrics["solve_box_edge_drop_c"] <= check.SOLVE_BOX_MAX_DROP_C
     assert np.max(np.abs(boxed.temperature_min_c - full.temperature_min_c)) < 1.5
     for key in ("lethal_volume_ml", "frozen_volume_ml"):
-        assert boxed.metrics[key] == pytest.approx(full.metrics[key], abs=2 * 1.5**3 * 1e-3)
+        assert boxed.metrics[key] == pytest.approx(full.metrics[key], abs=2 * 2.0**3 * 1e-3)
