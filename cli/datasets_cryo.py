@@ -47,10 +47,13 @@ def make_phantoms(out: Path, case_ids: tuple[str, ...], force: bool, as_json: bo
 @click.option("--min-tumor-ml", type=click.FloatRange(min=0.0), default=None,
               help="Skip tumour components smaller than this volume [default: 0.5 mL].")
 @click.option("--limit", type=click.IntRange(min=1), default=None, help="Import only the first N case folders (sorted).")
+@click.option("--max-probes", type=click.IntRange(1, 25), default=None,
+              help="Write constraints.max_probes into every case [default: the case schema's default].")
 @click.option("--skip-bad", is_flag=True, help="List unreadable or invalid source cases in the manifest instead of stopping.")
 @force_option
 @json_option
-def import_kits(src: Path, out: Path, min_tumor_ml: float | None, limit: int | None, skip_bad: bool, force: bool, as_json: bool) -> None:
+def import_kits(src: Path, out: Path, min_tumor_ml: float | None, limit: int | None, max_probes: int | None,
+                skip_bad: bool, force: bool, as_json: bool) -> None:
     """Turn a KiTS19-layout folder (case_XXXXX/segmentation.nii.gz) into cryo cases.
 
     One case per tumour connected component: the real kidney and tumour surfaces (through the NIfTI
@@ -64,7 +67,7 @@ def import_kits(src: Path, out: Path, min_tumor_ml: float | None, limit: int | N
     if limit is not None:
         cases = cases[:limit]
     with atomic_output_dir(out, force) as tmp, progress("import-kits", total=len(cases)) as advance:
-        manifest = kits.import_kits(src, tmp, min_ml, skip_bad=skip_bad, case_dirs=cases,
+        manifest = kits.import_kits(src, tmp, min_ml, skip_bad=skip_bad, case_dirs=cases, max_probes=max_probes,
                                     progress=lambda n, what: advance(n, f"import-kits: {what}"))
     if as_json:
         echo_json(_summary(manifest, out))

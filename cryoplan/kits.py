@@ -46,6 +46,11 @@ MIN_TUMOR_VOLUME_ML = 0.5
 """Tumour components smaller than 0.5 mL (a 9.8 mm sphere) are skipped: below about 1 cm a renal mass is
 followed up rather than ablated, and such fragments are mostly annotation specks."""
 
+T1A_DIAMETER_MM = 40.0
+"""Stage T1a renal tumours are at most 4 cm: the usual indication for percutaneous cryoablation. Larger
+tumours are imported all the same but flagged ``beyond_t1a`` (they may need more probes than a case's
+default inventory allows)."""
+
 CONNECTIVITY = 26
 """Voxels touching by a face, an edge or a corner belong to the same lesion/kidney."""
 
@@ -489,8 +494,11 @@ def side_of(kidney_x_ras_mm: float, volume_shape, affine: np.ndarray) -> str:
     return "right" if kidney_x_ras_mm > centre[0] else "left"
 
 
-def import_case(case_dir: Path, min_volume_ml: float = MIN_TUMOR_VOLUME_ML) -> tuple[list[ImportedCase], list[dict]]:
-    """All cases (one per tumour component) of one KiTS19 case folder, and the skipped components."""
+def import_case(case_dir: Path, min_volume_ml: float = MIN_TUMOR_VOLUME_ML,
+                max_probes: int | None = None) -> tuple[list[ImportedCase], list[dict]]:
+    """All cases (one per tumour component) of one KiTS19 case folder, and the skipped components.
+
+    ``max_probes`` sets ``constraints.max_probes`` in every case (default: the schema's default)."""
     seg = segmentation_path(case_dir)
     labels, affine = read_segmentation(seg)
     box, crop, kept, skipped = tumor_components(labels, affine, min_volume_ml)
@@ -529,10 +537,13 @@ def import_case(case_dir: Path, min_volume_ml: float = MIN_TUMOR_VOLUME_ML) -> t
             "skin": {"name": "skin", "mesh": {"path": "meshes/skin.stl", "unit": "mm"}},
             "anatomy": anatomy, "insertion_grid": grid,
         }
+        if max_probes is not None:
+            case["constraints"] = {"max_probes": int(max_probes)}
         spacing = np.linalg.norm(affine[:3, :3], axis=0)
         info = {
             "case_id": case_id, "path": case_id, "source_case": source, "component": t, "side": side,
             "tumor_volume_ml": round(vol, 3), "tumor_diameter_mm": round(diameter, 2),
+            "beyond_t1a": bool(diameter > T1A_DIAMETER_MM),
             "tumor_extent_mm": [round(float(e), 2) for e in tumor.extents],
             "tumor_centroid_ras_mm": [round(float(c), 2) for c in tumor.center_mass],
             "kidney_volume_ml": round(float(organ.volume) * 1e-3, 2),
@@ -561,7 +572,7 @@ def write_case(ic: ImportedCase, case_dir: Path) -> None:
 
 
 def import_kits(src: Path, out_dir: Path, min_volume_ml: float = MIN_TUMOR_VOLUME_ML, skip_bad: bool = False,
-                case_dirs: list[Path] | None = None, progress=None) -> dict:
+                case_dirs: list[Path] | None = None, max_probes: int | None = None, progress=None) -> dict:
     """Import every case_XXXXX of ``src`` (or just ``case_dirs``) into ``out_dir`` (which must exist);
     returns the manifest.
 
@@ -574,7 +585,7 @@ def import_kits(src: Path, out_dir: Path, min_volume_ml: float = MIN_TUMOR_VOLUM
     entries, skipped, failed = [], [], []
     for case_dir in (find_cases(src) if case_dirs is None else case_dirs):
         try:
-            cases, small = import_case(case_dir, min_volume_ml)
+            cases, small = import_case(case_dir, min_volume_ml, max_probes)
         except CaseError as exc:
             if not skip_bad:
                 raise

@@ -63,6 +63,7 @@ class KitsEntry(_Strict):
     side: Literal["left", "right"]
     tumor_volume_ml: float = Field(gt=0, description="Voxel count times voxel volume.")
     tumor_diameter_mm: float = Field(gt=0, description="Diameter of the sphere of the same volume.")
+    beyond_t1a: bool = Field(description="Equivalent diameter over 40 mm (stage T1a's limit, the usual cryoablation indication).")
     tumor_extent_mm: Vec3
     tumor_centroid_ras_mm: Vec3
     kidney_volume_ml: float = Field(gt=0, description="Kidney (labels 1 and 2 of its component) surface volume.")

@@ -328,3 +328,15 @@ def test_import_is_deterministic(synthetic_src, synthetic_import, tmp_path):
     kits.import_kits(one, again)
     for stl in sorted((out / "kits19_00002_t1" / "meshes").glob("*.stl")):
         assert (again / "kits19_00002_t1" / "meshes" / stl.name).read_bytes() == stl.read_bytes(), stl.name
+
+
+def test_max_probes_is_written_into_every_case(tmp_path, synthetic_src):
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "case_00002").symlink_to(synthetic_src[0] / "case_00002")
+    out = tmp_path / "out"
+    r = CliRunner().invoke(isur, ["datasets", "import-kits", str(src), "--out", str(out), "--max-probes", "12", "--json"])
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.output)
+    assert [c["beyond_t1a"] for c in summary["cases"]] == [False]  # an 18 mm tumour
+    assert load_case(out / "kits19_00002_t1").constraints.max_probes == 12
