@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import os
 import signal
 import threading
@@ -45,6 +46,8 @@ CLOSE_TIMEOUT_S = 20.0
 RESTART_TIMEOUT_S = 60.0
 """Bound on restarting a worker stuck in a timed-out task (s); spawning a worker and
 re-importing the stage takes a few seconds on a loaded 2-core machine."""
+SLOTS_REFRESH_S = 2.0
+"""How often the runner asks the scheduler how many worker threads there are (s)."""
 RESULT_TIMEOUT_S = 10.0
 """Bound on fetching a finished task's result from its worker (s)."""
 CONNECT_TIMEOUT_S = 30.0
@@ -164,7 +167,7 @@ def _open_client(workers: int | None, scheduler: str | None, worker_retries: int
     config = {
         "distributed.worker.multiprocessing-method": "spawn",
         "distributed.scheduler.allowed-failures": worker_retries,
-        "distributed.scheduler.worker-saturation": 1.0,  # one task per thread: a dying worker takes only its own
+        "distributed.scheduler.worker-saturation": 1.0,
         **{f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in env.items()},
     }
     with dask.config.set(config):
@@ -262,8 +265,25 @@ def run_batch(tasks: list[Task], store: Store, *, workers: int | None = None, sc
         progress.message(f"dask: {len(client.scheduler_info().get('workers', {}))} workers at {client.scheduler.address}",
                          logging.INFO)
 
+        queue: list[Task] = []  # ready, not yet submitted
+        slots = {"n": 1, "at": -math.inf}
+
+        def free_slots() -> int:
+            """Tasks are submitted only as worker threads free up: then a worker has one task at a time
+            (the scheduler's own queueing holds back only large groups of tasks), so a worker that dies
+            or is restarted takes no bystander with it."""
+            if time.monotonic() - slots["at"] > SLOTS_REFRESH_S:
+                with contextlib.suppress(Exception):
+                    slots["n"] = max(1, sum(client.nthreads().values()))
+                slots["at"] = time.monotonic()
+            return slots["n"] - len(futures)
+
         def submit(ready: list[Task]) -> None:
-            for t in ready:
+            queue.extend(ready)
+            n = free_slots()
+            while queue and n > 0:
+                t = queue.pop(0)
+                n -= 1
                 fut = client.submit(run_task, _payload(t, store, timeout_s), key=f"isur-{t.stage}-{t.key}", pure=False,
                                     retries=0)
                 futures[fut] = (t, time.time())
@@ -321,7 +341,7 @@ def run_batch(tasks: list[Task], store: Store, *, workers: int | None = None, sc
         if on_client is not None:
             on_client(client)
         submit(settle_blocked())
-        while (futures or waiting) and not stop.is_set():
+        while (futures or waiting or queue) and not stop.is_set():
             n_before = len(futures)
             # every result that arrived is stored before any worker is restarted
             restarts = [r for f in [f for f in list(futures) if f.done()] if (r := collect(f)) is not None]
@@ -329,12 +349,14 @@ def run_batch(tasks: list[Task], store: Store, *, workers: int | None = None, sc
                 restart(address, task)
             if len(futures) < n_before:
                 submit(settle_blocked())
-            elif not futures and waiting:  # only tasks whose upstream is not in this batch and not stored
+            elif not futures and (waiting or queue):  # all done but tasks whose upstream is not in this batch
                 submit(settle_blocked())
                 if not futures:
                     break
             else:
                 stop.wait(POLL_S)
+                if queue:
+                    submit([])  # workers may have joined
         if stop.is_set():
             summary.interrupted = True
             for fut in [f for f in list(futures) if f.status == "finished"]:
@@ -342,6 +364,7 @@ def run_batch(tasks: list[Task], store: Store, *, workers: int | None = None, sc
             if futures:
                 with contextlib.suppress(Exception):
                     client.cancel(list(futures), force=True)
-            progress.message(f"interrupted: {len(futures)} submitted tasks cancelled, {len(waiting)} waiting for their upstream task")
+            progress.message(f"interrupted: {len(futures)} running tasks cancelled, {len(queue)} not started, "
+                             f"{len(waiting)} waiting for their upstream task")
     summary.elapsed_s = time.perf_counter() - t_start
     return summary

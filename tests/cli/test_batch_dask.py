@@ -7,6 +7,7 @@ tests check that the batch's own worker processes are gone when the batch ends.
 from __future__ import annotations
 
 import collections
+import json
 import os
 import signal
 import subprocess
@@ -28,6 +29,10 @@ from cli.batching.tasks import build_tasks, discover_cases, parse_params
 ROOT = Path(__file__).resolve().parents[2]
 DASK = Path(sys.executable).with_name("dask")
 WAIT_S = 90.0  # bound on any wait for a process or a file in these tests (a loaded 2-core machine is slow)
+
+HANG_TIMEOUT_S = 6.0
+"""Per-task timeout of the fault test: the hanging task hits it; the others (0.1 s of work, plus a
+fresh worker's imports) must not, even on a loaded machine."""
 
 pytestmark = pytest.mark.slow
 
@@ -95,7 +100,7 @@ def test_failures_timeouts_and_dying_workers_are_recorded_and_the_batch_goes_on(
     rec = Recorder()
     before = set(psutil.Process().children(recursive=True))
     try:
-        summary = run_batch(tasks, store, workers=2, timeout_s=3.0, worker_retries=1, progress=rec)
+        summary = run_batch(tasks, store, workers=2, timeout_s=HANG_TIMEOUT_S, worker_retries=2, progress=rec)
     finally:
         (ds / "c02" / "release").write_text("")
     # the local cluster's processes are gone once the batch returns
@@ -104,6 +109,7 @@ def test_failures_timeouts_and_dying_workers_are_recorded_and_the_batch_goes_on(
                      if p not in before and "resource_tracker" not in " ".join(p.cmdline())])
     by_case = {(r.case_id, r.stage): r for r in store.records()}
     status = {k: r.status for k, r in by_case.items()}
+    print("\n".join(rec.messages))  # shown when an assertion below fails
     assert status == {
         ("c00", "count"): "ok", ("c00", "double"): "ok",
         ("c01", "count"): "failed",
@@ -116,13 +122,13 @@ def test_failures_timeouts_and_dying_workers_are_recorded_and_the_batch_goes_on(
     assert "deliberate failure" in by_case["c01", "count"].error
     assert by_case["c05", "count"].exit_code == 2
     assert "KilledWorker" in by_case["c04", "count"].error
-    assert by_case["c02", "count"].runtime_s >= 3.0
+    assert by_case["c02", "count"].runtime_s >= HANG_TIMEOUT_S
     assert by_case["c06", "double"].metrics == {"double": 12}
     assert summary.blocked == 4 and summary.ran == 10 and not summary.interrupted
     assert sorted(status for label, status in rec.statuses.items() if "double" in label).count("blocked") == 4
     n = starts(log_dir)
     keys = {r.case_id + r.stage: r.key for r in store.records()}
-    assert n[keys["c04count"]] == 2  # died on both attempts (worker_retries=1), then no more
+    assert n[keys["c04count"]] == 3  # died on all three attempts (worker_retries=2), then no more
     # died once, ran again (a task whose result sat on a worker that then died runs again too:
     # the store still holds it once)
     assert n[keys["c03count"]] >= 2
@@ -132,9 +138,13 @@ def test_failures_timeouts_and_dying_workers_are_recorded_and_the_batch_goes_on(
     assert len(df) == 14 and (df.status == "blocked").sum() == 4
     # a rerun skips everything (failures included) and starts no task
     total = sum(n.values())
-    again = run_batch(tasks, store, workers=2, timeout_s=3.0, progress=Recorder())
+    again = run_batch(tasks, store, workers=2, timeout_s=HANG_TIMEOUT_S, progress=Recorder())
     assert (again.ran, again.skipped, again.blocked) == (0, 10, 4)
     assert sum(starts(log_dir).values()) == total
+    # --retry-failed runs the stored failure again (and it fails again: the case still says so)
+    failed = [t for t in tasks if t.key == keys["c01count"]]
+    retry = run_batch(failed, store, workers=1, timeout_s=HANG_TIMEOUT_S, retry_failed=True, progress=Recorder())
+    assert (retry.ran, retry.statuses) == (1, {"failed": 1}) and starts(log_dir)[keys["c01count"]] == 2
 
 
 def _start_batch(ds: Path, out: Path, log_dir: Path) -> subprocess.Popen:
@@ -199,8 +209,6 @@ def test_batch_through_an_external_scheduler_with_two_workers(tmp_path, monkeypa
         for _ in range(2):
             procs.append(subprocess.Popen([str(DASK), "worker", "--scheduler-file", str(sched_file), "--nthreads", "1",
                                            "--no-dashboard", "--host", "127.0.0.1"], **common))
-        import json
-
         from distributed import Client
 
         address = json.loads(sched_file.read_text())["address"]
@@ -219,6 +227,13 @@ def test_batch_through_an_external_scheduler_with_two_workers(tmp_path, monkeypa
         d = df[df.stage == "double"].sort_values(["planner", "case_id"])
         assert d["metric.double"].tolist() == [2 * i for i in range(6)] * 2
         assert set(starts(log_dir).values()) == {1}
+        # the command's own --scheduler option, with a real stage
+        proc = subprocess.run([str(DASK.with_name("isur")), "batch", str(ROOT / "datasets" / "phantoms" / "kidney_box_d10"),
+                               "--out", str(tmp_path / "out2"), "--stages", "validate", "--scheduler", address, "--json"],
+                              capture_output=True, text=True, timeout=WAIT_S, cwd=ROOT)
+        assert proc.returncode == 0, proc.stderr
+        assert json.loads(proc.stdout)["statuses"] == {"ok": 1}
+        assert set(pd.read_parquet(tmp_path / "out2" / "results.parquet")["worker"]) <= workers
     finally:
         for p in reversed(procs):  # workers first, then the scheduler
             if p.poll() is None:
