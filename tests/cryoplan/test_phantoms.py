@@ -176,9 +176,16 @@ def test_committed_phantoms_are_current(generated):
     committed = json.loads((COMMITTED / "manifest.json").read_text())
     strip = lambda m: {k: v for k, v in m.items() if k != "generator"}  # noqa: E731
     assert strip(committed) == strip(manifest)
+    import trimesh
+
     for c in manifest["cases"]:
-        for stl in sorted((out / c["path"] / "meshes").glob("*.stl")):
-            assert (COMMITTED / c["path"] / "meshes" / stl.name).read_bytes() == stl.read_bytes(), f"{c['path']}/{stl.name} is stale"
+        new_stls = sorted(p.name for p in (out / c["path"] / "meshes").glob("*.stl"))
+        assert sorted(p.name for p in (COMMITTED / c["path"] / "meshes").glob("*.stl")) == new_stls
+        for name in new_stls:
+            # same triangles to 1 um (not bytes: the last float32 bit may differ between CPUs' libm)
+            new = trimesh.load(out / c["path"] / "meshes" / name, process=False).triangles
+            old = trimesh.load(COMMITTED / c["path"] / "meshes" / name, process=False).triangles
+            assert new.shape == old.shape and np.abs(new - old).max() < 1e-3, f"{c['path']}/meshes/{name} is stale"
         new = yaml.safe_load((out / c["path"] / "case.yaml").read_text())
         old = yaml.safe_load((COMMITTED / c["path"] / "case.yaml").read_text())
         new.pop("generator"), old.pop("generator")
