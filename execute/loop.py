@@ -532,7 +532,8 @@ class AdmittanceLoop:
             m = self.mlog
             m.write("/controller/tank", t_ns, {"energy_j": self.tank.energy_j, "sigma": self.tank.sigma, "w": list(info.w_n), "applied": info.applied, "k_v_n_per_m": kv})
             m.write("/controller/setpoint", t_ns, {"x_d_m": x_d.tolist(), "x_ref_m": x_ref.tolist(), "x_m": tip.tolist()})
-            m.write("/sensor/wrench", t_ns, {"force_n": list(self.f_sensor), "torque_nm": [0.0, 0.0, 0.0], "valid": t - self.last_sensor_t < self.mon.dropout_timeout_s})
+            m.write("/sensor/wrench", t_ns, {"force_n": list(self.f_sensor), "torque_nm": self._sensor_torque(),
+                                             "valid": t - self.last_sensor_t < self.mon.dropout_timeout_s})
             if self.k % (LOG_EVERY * 4) != 0:
                 return
             q = quat_from_dir(self.u_d)
@@ -546,6 +547,12 @@ class AdmittanceLoop:
                 m.write("/monitor", t_ns, {"nearest_obstacle": name or "", "distance_m": dist if math.isfinite(dist) else 1e9,
                                            "kinematics": self._kinematics_status(dist), "layer": layer,
                                            "depth_m": self._prev_depth if self._prev_depth is not None else 0.0})
+
+    def _sensor_torque(self) -> list[float]:
+        """Moment at the F/T sensor of the tissue force acting at the tip (N m, robot frame)."""
+        r = self._tip.xpos - self._data.site("ft_sensor").xpos
+        f = self.f_tissue
+        return [float(r[1] * f[2] - r[2] * f[1]), float(r[2] * f[0] - r[0] * f[2]), float(r[0] * f[1] - r[1] * f[0])]
 
     def _kinematics_status(self, dist: float) -> str:
         """What the thesis's robot visualizer overlays: the macro unit near the end of its travel
@@ -719,7 +726,10 @@ def run_impedance(
                 t_ns = physics.time_ns
                 mlog.write("/controller/tank", t_ns, {"energy_j": tank.energy_j, "sigma": tank.sigma, "w": list(info.wx_t_n), "applied": info.applied, "k_v_n_per_m": kv})
                 mlog.write("/controller/setpoint", t_ns, {"x_d_m": xd, "x_ref_m": xd, "x_m": x})
-                mlog.write("/sensor/wrench", t_ns, {"force_n": f_meas, "torque_nm": [0.0, 0.0, 0.0], "valid": True})
+                r = tip_site.xpos - d.site("ft_sensor").xpos
+                tq = [float(r[1] * f_tissue[2] - r[2] * f_tissue[1]), float(r[2] * f_tissue[0] - r[0] * f_tissue[2]),
+                      float(r[0] * f_tissue[1] - r[1] * f_tissue[0])]
+                mlog.write("/sensor/wrench", t_ns, {"force_n": f_meas, "torque_nm": tq, "valid": True})
         run.k_steps = k + 1
     run.e_end_m = tuple(e)
     return run
