@@ -49,11 +49,10 @@ def ellipsoid_mask(shape, affine, centre_ras, semi_mm):
     return total <= 1.0
 
 
-def synthetic_labels(affine, side="right", tumours=((0.0, -1.0, -0.5, 9.0),), extra_speck=False):
+def synthetic_labels(affine, side="right", tumours=((0.0, -1.0, -0.5, 9.0),), extra_speck=False, shape=SHAPE):
     """A kidney (label 1) on one side of the image midline with tumours (label 2) on its posterior face.
 
     tumours: (dx, dy, dz) direction from the kidney centre (scaled to its surface) and radius mm."""
-    shape = SHAPE
     centre_img = np.array([(n - 1) / 2 for n in shape]) @ affine[:3, :3].T + affine[:3, 3]
     sign = 1.0 if side == "right" else -1.0
     kc = centre_img + np.array([sign * 70.0, 0.0, 0.0])
@@ -340,3 +339,17 @@ def test_max_probes_is_written_into_every_case(tmp_path, synthetic_src):
     summary = json.loads(r.output)
     assert [c["beyond_t1a"] for c in summary["cases"]] == [False]  # an 18 mm tumour
     assert load_case(out / "kits19_00002_t1").constraints.max_probes == 12
+
+
+def test_a_ras_stored_volume_imports_the_same_way(tmp_path):
+    """Nothing assumes KiTS19's storage order: the same anatomy stored RAS (k runs superior) lands at
+    the same RAS place and on the same side."""
+    a = np.diag([0.8, 0.8, 2.5, 1.0])
+    a[:3, 3] = (-200.0, -150.0, -60.0)
+    labels, kc, centres = synthetic_labels(a, "left", shape=(320, 160, 64))
+    write_nifti(tmp_path / "src" / "case_00042" / "segmentation.nii.gz", labels, a)
+    cases, skipped = kits.import_case(tmp_path / "src" / "case_00042")
+    assert len(cases) == 1 and skipped == []
+    ic = cases[0]
+    assert ic.side == "left" and ic.info["axis_codes"] == "RAS"
+    assert np.linalg.norm(ic.meshes["tumor"].center_mass - centres[0]) < 1.0
