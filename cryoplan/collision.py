@@ -19,6 +19,12 @@ DISTANCE_CACHE_ROUND_M = 1e-6
 """Entry/tip coordinates are rounded to 1 micrometre to key the distance cache (far below any clearance)."""
 
 
+DEGENERATE_LENGTH2_M2 = 1e-24
+"""Squared segment length (m^2) below which a segment is treated as a point (a picometre)."""
+PARALLEL_REL_TOL = 1e-12
+"""Segments count as parallel when a*e - b^2 is below this fraction of a*e (float noise in the determinant)."""
+
+
 def _cross(a, b) -> np.ndarray:
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
@@ -56,7 +62,7 @@ def segment_distance_many(P0: np.ndarray, P1: np.ndarray, q0: np.ndarray, q1: np
     f = r @ d2
     c = np.einsum("ij,ij->i", d1, r)
     b = d1 @ d2
-    tiny = 1e-24
+    tiny = DEGENERATE_LENGTH2_M2
     safe_a = np.where(a > tiny, a, 1.0)
     with np.errstate(divide="ignore", invalid="ignore"):
         if e <= tiny:  # q is a point
@@ -64,7 +70,7 @@ def segment_distance_many(P0: np.ndarray, P1: np.ndarray, q0: np.ndarray, q1: np
             t = np.zeros_like(s)
         else:
             denom = a * e - b * b
-            s = np.where(denom > 1e-12 * np.maximum(a * e, tiny), np.clip((b * f - c * e) / np.where(denom > 0, denom, 1.0), 0.0, 1.0), 0.0)
+            s = np.where(denom > PARALLEL_REL_TOL * np.maximum(a * e, tiny), np.clip((b * f - c * e) / np.where(denom > 0, denom, 1.0), 0.0, 1.0), 0.0)
             t = (b * s + f) / e
             s = np.where(t < 0, np.clip(-c / safe_a, 0.0, 1.0), np.where(t > 1, np.clip((b - c) / safe_a, 0.0, 1.0), s))
             s = np.where(a > tiny, s, 0.0)

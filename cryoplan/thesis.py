@@ -33,7 +33,16 @@ from cryoplan.problem import Evaluator, Problem
 
 log = logging.getLogger(__name__)
 
-MM = 1e-3
+from cryoplan.constants import MM
+
+ZERO_LENGTH_M = 1e-12
+"""A direction shorter than this (a picometre) has no meaning: the points coincide."""
+COUNT_ROUNDING = 1e-9
+"""Slack when rounding a ratio up to a count, so an exact integer ratio is not pushed to the next one."""
+ALIGN_TOL = 1e-9
+"""A rotation must improve the |cos| alignment by more than float noise to count as a rotation toward a region."""
+BUBBLE_STOP_FRACTION = 1e-3
+"""Bubble packing stops when the largest move is below this fraction of the grid spacing."""
 
 
 @dataclass
@@ -96,8 +105,8 @@ def initial_count(problem: Problem, axis: np.ndarray, params: dict) -> int:
     area = len(cells) * s * s
     eff = params["initial_packing_efficiency"]
     k = params["initial_extent_overlap"]
-    n_ext = (math.ceil(area / (math.pi * problem.a_m ** 2 * k) - 1e-9)
-             * math.ceil(np.ptp(q @ axis) / (2 * problem.c_m * k) - 1e-9))
+    n_ext = (math.ceil(area / (math.pi * problem.a_m ** 2 * k) - COUNT_ROUNDING)
+             * math.ceil(np.ptp(q @ axis) / (2 * problem.c_m * k) - COUNT_ROUNDING))
     n = 1
     while n < problem.max_probes and (n * eff * v_ice < v_t or n < n_ext):
         n += 1
@@ -179,7 +188,7 @@ def bubble_packing(problem: Problem, centers: np.ndarray, axis: np.ndarray, para
         force[out] += (near[out] - x[out]) / problem.a_m
         move = step * force
         x = x + move
-        if np.abs(move).max() < 1e-3 * spacing:
+        if np.abs(move).max() < BUBBLE_STOP_FRACTION * spacing:
             break
     return x
 
@@ -213,7 +222,7 @@ def _force(ev: Evaluator, j: int, weights: dict[str, float]) -> np.ndarray:
             continue
         dv = pts.mean(axis=0) - c
         d = np.linalg.norm(dv)
-        if d < 1e-12:
+        if d < ZERO_LENGTH_M:
             continue
         d_mm = d / MM
         F += weights[name] * d_mm ** 2 * dv / d  # W > 0 pulls toward the CoM, W < 0 pushes away
@@ -274,7 +283,7 @@ def _relocate(problem: Problem, j: int, center: np.ndarray, axis: np.ndarray, ce
     for k in range(1, int(params["relocate_shells"]) + 1):
         cand = center + k * step * dirs
         # prefer candidates toward the tumour centre (fewer healthy defects)
-        order = np.argsort(-(dirs @ (toward / (np.linalg.norm(toward) + 1e-12))), kind="stable")
+        order = np.argsort(-(dirs @ (toward / (np.linalg.norm(toward) + ZERO_LENGTH_M))), kind="stable")
         for ci in order:
             c = cand[ci]
             for h in problem.candidates(j, c, axis, centers, holes, int(params["relocate_holes"])):
@@ -353,7 +362,7 @@ def rotate_toward_regions(problem: Problem, ev: Evaluator, holes: np.ndarray, pa
             for j in near:
                 c = ev.centers[j]
                 v = com - c
-                if np.linalg.norm(v) < 1e-9:
+                if np.linalg.norm(v) < ZERO_LENGTH_M:
                     continue
                 v /= np.linalg.norm(v)
                 cur_align = abs(ev.axes[j] @ v)
@@ -361,7 +370,7 @@ def rotate_toward_regions(problem: Problem, ev: Evaluator, holes: np.ndarray, pa
                 align = np.abs(dirs @ v)
                 cand = [int(h) for h in problem.candidates(j, c, v if (dirs @ v).max() > 0 else -v, ev.centers, holes,
                                                            len(problem.holes_m))
-                        if align[h] > cur_align + 1e-9][: int(params["rotation_candidates"])]
+                        if align[h] > cur_align + ALIGN_TOL][: int(params["rotation_candidates"])]
                 for h in cand:
                     axis = problem.axis_of(c, h)
                     count, row = ev.trial(j, c, axis)
@@ -405,7 +414,7 @@ def add_iceball(problem: Problem, ev: Evaluator, holes: np.ndarray, params: dict
         c = ev.points[allpts].mean(axis=0)
         coms = np.array([ev.points[r].mean(axis=0) for r in regions])
         v = coms[np.argmin(np.linalg.norm(coms - c, axis=1))] - c
-        pref = v / np.linalg.norm(v) if np.linalg.norm(v) > 1e-9 else mean_axis
+        pref = v / np.linalg.norm(v) if np.linalg.norm(v) > ZERO_LENGTH_M else mean_axis
         if pref @ mean_axis < 0:
             pref = -pref
     centers = np.vstack([ev.centers, c])
@@ -583,7 +592,7 @@ def repair_gaps(problem: Problem, ev: Evaluator, holes: np.ndarray, fine_pts: np
         for j, pts in owners:
             com = pts.mean(axis=0)
             v = com - ev.centers[j]
-            if np.linalg.norm(v) < 1e-12:
+            if np.linalg.norm(v) < ZERO_LENGTH_M:
                 continue
             v /= np.linalg.norm(v)
             trials = [(ev.centers[j] + s * v, int(holes[j])) for s in steps]
