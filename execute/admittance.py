@@ -7,8 +7,9 @@ The interaction model is written in the error coordinates ``e = x_ref - x_d``::
 
 and the position-controlled robot follows ``x_ref = x_d + e`` (the thesis assumes
 ``x = x_ref``). Matrices are diagonal (the thesis's choice in ch. 4.3.3), passed
-as vectors. The inertia is constant (``Lambda_v = 0``): shaping it needs an
-acceleration measurement (Remark 2), which this robot does not have.
+as vectors. The variable inertia ``Lambda_v(t)`` is optional: its input needs the model's
+acceleration (Remark 2), which the simulated admittance model has; the loop uses
+a constant inertia, as the thesis's experiment does.
 
 Notes on the thesis's equations:
 
@@ -73,13 +74,17 @@ def admittance_step(
     f_ext_n: np.ndarray,
     stiffness_v_n_per_m: np.ndarray,
     dt_s: float,
+    inertia_v_kg=None,
 ) -> tuple[AdmittanceState, TankState, StepInfo]:
     """One control period of (2.26)-(2.27). Returns the new model and tank states.
 
     ``f_ext_n`` (n,) external force held over the step; ``stiffness_v_n_per_m`` (n,)
-    the variable stiffness ``K_v(t)`` (>= 0) requested for this step. Diagonal
-    matrices make the axes independent; the arithmetic is per axis on floats
-    (small numpy arrays cost more in call overhead than the maths at 1 kHz).
+    the variable stiffness ``K_v(t)`` (>= 0) requested for this step; ``inertia_v_kg``
+    (n,) the variable inertia ``Lambda_v(t)`` (>= 0, default none): then
+    ``w = -K_v e - Lambda_v e''`` with the model's own acceleration over the step
+    (the model is simulated, so its acceleration is known). Diagonal matrices make the
+    axes independent; the arithmetic is per axis on floats (small numpy arrays cost
+    more in call overhead than the maths at 1 kHz).
     """
     h = dt_s
     lam, d, kc = params.inertia_kg, params.damping_n_s_per_m, params.stiffness_c_n_per_m
@@ -88,14 +93,17 @@ def admittance_step(
     kv = stiffness_v_n_per_m.tolist() if isinstance(stiffness_v_n_per_m, np.ndarray) else stiffness_v_n_per_m
     n = len(e0)
     hh = 0.5 * h * h
-    if n == 3 and tank_params.enabled:
+    if n == 3 and tank_params.enabled and inertia_v_kg is None:
         return _step3(e0, v0, f, kv, lam, d, kc, h, hh, tank, tank_params)
-    # trapezoidal step with K_c + K_v: mid-step velocity in closed form, per axis
+    lv = [0.0] * n if inertia_v_kg is None else (inertia_v_kg.tolist() if isinstance(inertia_v_kg, np.ndarray) else list(inertia_v_kg))
+    # trapezoidal step with Lambda_c + Lambda_v and K_c + K_v: mid-step velocity in closed form, per axis
     vm = [
-        (2.0 * lam[i] * v0[i] + h * (f[i] - (kc[i] + kv[i]) * e0[i])) / (2.0 * lam[i] + h * d[i] + hh * (kc[i] + kv[i]))
+        (2.0 * (lam[i] + lv[i]) * v0[i] + h * (f[i] - (kc[i] + kv[i]) * e0[i]))
+        / (2.0 * (lam[i] + lv[i]) + h * d[i] + hh * (kc[i] + kv[i]))
         for i in range(n)
     ]
-    w = [-kv[i] * (e0[i] + 0.5 * h * vm[i]) for i in range(n)]
+    # w = -K_v e_mid - Lambda_v (v1 - v0) / h, with v1 = 2 v_mid - v0
+    w = [-kv[i] * (e0[i] + 0.5 * h * vm[i]) - lv[i] * 2.0 * (vm[i] - v0[i]) / h for i in range(n)]
     paid = h * sum([w[i] * vm[i] for i in range(n)])
     applied = True
     if not tank_can_pay(tank, tank_params, paid):  # constant behaviour: K_c only, w = 0
@@ -138,7 +146,8 @@ def _step3(e0, v0, f, kv, lam, d, kc, h, hh, tank, tank_params):
 
 
 def storage_j(
-    state: AdmittanceState, tank: TankState, params: AdmittanceParams, tank_params: TankParams, stiffness_v: np.ndarray
+    state: AdmittanceState, tank: TankState, params: AdmittanceParams, tank_params: TankParams, stiffness_v: np.ndarray,
+    inertia_v=None,
 ) -> float:
     """Storage function of the controlled system.
 
@@ -152,4 +161,6 @@ def storage_j(
     if tank_params.enabled:
         return kin + 0.5 * float(e @ (kc * e)) + tank.energy_j
     kd = kc + np.asarray(stiffness_v)
+    if inertia_v is not None:
+        kin += 0.5 * float(v @ (np.asarray(inertia_v) * v))
     return kin + 0.5 * float(e @ (kd * e))

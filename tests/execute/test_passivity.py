@@ -47,9 +47,10 @@ def _series(profile):
     return kv, f
 
 
-def run_admittance(profile, enabled):
+def run_admittance(profile, enabled, inertia_profile=None):
     """Worst excess of storage over supplied energy, and the tank minimum."""
     kv, f = _series(profile)
+    lv = None if inertia_profile is None else _series((inertia_profile, profile[1], profile[2]))[0]
     p = AdmittanceParams()
     tp = TankParams(upper_j=10.0, epsilon_j=0.1, initial_j=0.5, enabled=enabled)
     s, tank = AdmittanceState.zero(3), tank_init(tp)
@@ -57,10 +58,11 @@ def run_admittance(profile, enabled):
     supplied, worst, scale, tank_min = 0.0, -np.inf, w0, tank.energy_j
     for k in range(N_STEPS):
         kvk = np.full(3, kv[k])
-        s, tank, info = admittance_step(s, tank, p, tp, f[k], kvk, DT)
+        lvk = None if lv is None else np.full(3, lv[k])
+        s, tank, info = admittance_step(s, tank, p, tp, f[k], kvk, DT, inertia_v_kg=lvk)
         supplied += info.supplied_j
         scale += abs(info.supplied_j) + info.dissipated_j + abs(info.paid_j)
-        worst = max(worst, storage_j(s, tank, p, tp, kvk) - w0 - supplied)
+        worst = max(worst, storage_j(s, tank, p, tp, kvk, inertia_v=lvk) - w0 - supplied)
         tank_min = min(tank_min, tank.energy_j)
     return worst, PASSIVITY_ATOL_J + PASSIVITY_RTOL_EXACT * scale, tank_min
 
@@ -71,6 +73,24 @@ def test_admittance_with_tank_is_passive(profile):
     worst, tol, tank_min = run_admittance(profile, enabled=True)
     assert worst <= tol, f"storage exceeded supplied energy by {worst} J (tol {tol} J)"
     assert tank_min > 0.1
+
+
+inertias = st.lists(st.floats(0.0, 2.0), min_size=N_STEPS // SEG, max_size=N_STEPS // SEG)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(profiles, inertias)
+def test_admittance_with_variable_inertia_and_tank_is_passive(profile, inertia):
+    worst, tol, tank_min = run_admittance(profile, enabled=True, inertia_profile=inertia)
+    assert worst <= tol, f"storage exceeded supplied energy by {worst} J (tol {tol} J)"
+    assert tank_min > 0.1
+
+
+def test_admittance_with_variable_inertia_without_tank_violates_prop1():
+    both = st.tuples(profiles, inertias)
+    bad = find(both, lambda pi: run_admittance(pi[0], False, pi[1])[0] > 1e-3,
+               settings=settings(max_examples=200, deadline=None, phases=[Phase.generate]))
+    assert run_admittance(bad[0], False, bad[1])[0] > 1e-3
 
 
 def test_admittance_without_tank_violates_prop1():
