@@ -154,3 +154,32 @@ def test_plan_through_a_rib_is_stopped_by_the_proximity_monitor(tmp_path, capsys
     ex = json.loads((out / "execution.json").read_text())
     assert ex["events"][-1]["event"] == "forbidden_proximity"
     assert not ex["needles"][0]["reached"]
+
+
+def test_malformed_plan_is_one_line_exit_2(tmp_path, capsys):
+    bad = tmp_path / "plan.json"
+    bad.write_text("{not json")
+    code, _, err = _guarded(["execute", str(bad), "--case", str(PHANTOM), "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and err.count("\n") == 1 and "plan.json" in err
+    assert not (tmp_path / "o").exists()
+
+
+@needs_phantom
+def test_missing_case_is_one_line_exit_2(tmp_path, capsys):
+    plan = _plan(tmp_path, [(ENTRY_MM, TIP_MM)])
+    code, _, err = _guarded(["execute", str(plan), "--case", str(tmp_path / "nocase"), "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and err.count("\n") == 1 and "nocase" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_plan_and_reproduce_together_is_refused(tmp_path, capsys):
+    plan = tmp_path / "p.json"
+    plan.write_text("{}")
+    code, _, err = _guarded(["execute", str(plan), "--reproduce", "thesis-admittance", "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and "not both" in err
+
+
+def test_impedance_reproduction_has_no_scenarios(tmp_path, capsys):
+    code, _, err = _guarded(["execute", "--reproduce", "thesis-impedance", "--scenario", "force-spike", "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and err.count("\n") == 1 and "force-spike" in err
+    assert not (tmp_path / "o").exists()
