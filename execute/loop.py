@@ -166,8 +166,10 @@ class Scenario:
 
 
 @dataclass
-class Limits_:
-    force_limit_n: float = 10.0
+class MonitorLimits:
+    """Thresholds of the monitors that emit the supervisor's exception events."""
+
+    force_limit_n: float = 10.0  # below the 15 N the I-SUR robot was designed to apply (ch. 4.2)
     bend_limit_m: float = 0.002
     dropout_timeout_s: float = 0.02
     proximity_every: int = 20  # control periods between distance queries
@@ -187,13 +189,13 @@ class AdmittanceLoop:
     home_m: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.45]))
     needle_change_m: np.ndarray = field(default_factory=lambda: np.array([0.15, 0.0, 0.5]))
     approach_offset_m: float = 0.03
-    contact_offset_m: float = 0.002  # contact move stops this far before the skin (then penetrate)
+    contact_offset_m: float = 0.002  # contact move stops this far before the skin (negative: into it, tenting)
     plan_path: Callable | None = None  # (start_pos, start_dir, goal_pos, goal_dir) -> waypoints or None
     distance_fn: Callable | None = None  # (tip_m, shaft_points_m) -> (name, distance_m, clearance_m)
     configure: Callable[[str], None] | None = None  # per-state reconfiguration (planner obstacles, distances)
     on_needle_left: Callable | None = None  # (site, tip_m): a released needle stays in the patient
     scenario: Scenario = field(default_factory=Scenario)
-    mon: Limits_ = field(default_factory=Limits_)
+    mon: MonitorLimits = field(default_factory=MonitorLimits)
     sensor_noise_n: float = 0.01  # ATI Nano17 class, 1 sigma
     seed: int = 0
     surgeon_delay_s: float = 2.0
@@ -503,10 +505,6 @@ class AdmittanceLoop:
         if self.k % LOG_EVERY == 0:
             self._record(t, x_d, np.array(x_ref), np.array(tip), kv, info, st)
         self.k += 1
-
-    def _tip_speed(self, u) -> float:
-        jp, _ = self.physics.site_jacobian("tip")
-        return float(u @ (jp @ self.physics.data.qvel))
 
     def _track_in_tumor(self, tip) -> bool:
         """The needle track from the entry to the tip crosses the tumour (the US check)."""

@@ -18,7 +18,7 @@ import numpy as np
 from execute import tissue as tis
 from execute.loop import NeedleSite
 from execute.motion_planner import MotionPlanner, Obstacle, box_obstacle, capsule_obstacle, mesh_obstacle
-from execute.registration import NeedleTask, needle_tasks, transform_points
+from execute.registration import needle_tasks
 
 log = logging.getLogger(__name__)
 

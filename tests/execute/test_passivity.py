@@ -8,7 +8,6 @@ a profile that violates the same inequality (the test can fail).
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from hypothesis import HealthCheck, Phase, find, given, settings
 from hypothesis import strategies as st
 
