@@ -109,6 +109,10 @@ def reproduce(name: str, out: Path, seed: int = 0, scenario: str = "nominal") ->
     from execute.scenarios import make_scenario
 
     out = Path(out)
+    if name not in ("thesis-admittance", "thesis-impedance"):
+        raise ExecuteError(f"--reproduce {name}: unknown (thesis-admittance or thesis-impedance)")
+    if name == "thesis-impedance" and scenario != "nominal":
+        raise ExecuteError(f"--scenario {scenario}: the impedance reproduction has no supervisor; use it with thesis-admittance or a plan")
     mlog = _open_log(out)
     t0 = time.perf_counter()
     try:
@@ -120,17 +124,13 @@ def reproduce(name: str, out: Path, seed: int = 0, scenario: str = "nominal") ->
             res = _admittance_result(loop, name, scenario, seed, wall)
             figures.admittance_figures(loop.rec, loop.events, _regions(loop), out)
             (out / "tank_windows.json").write_text(json.dumps(tank_windows(loop), indent=2) + "\n")
-        elif name == "thesis-impedance":
-            if scenario != "nominal":
-                raise ExecuteError(f"--scenario {scenario}: the impedance reproduction has no supervisor; use it with thesis-admittance or a plan")
+        else:
             from execute.reproduce import run_thesis_impedance
 
             run, _geo = run_thesis_impedance(mlog=mlog, seed=seed)
             wall = time.perf_counter() - t0
             res = _impedance_result(run, seed, wall)
             figures.impedance_figures(run, out)
-        else:
-            raise ExecuteError(f"--reproduce {name}: unknown (thesis-admittance or thesis-impedance)")
     finally:
         mlog.close()
     (out / "execution.json").write_text(dump(res))
