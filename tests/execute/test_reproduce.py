@@ -130,6 +130,15 @@ def test_impedance_reproduction(tmp_path):
     assert [p["layer"] for p in res.punctures] == ["skin_wax", "kidney_wax", "tumor_wax"]
     for f in ("positions.png", "stiffness.png", "tank.png", "run.mcap", "execution.json"):
         assert (tmp_path / f).exists()
+    # Fig. 4.27: the tank stores in free motion and while crossing the tumour layer
+    tank = [(t * 1e-9, m["energy_j"]) for topic, _, t, m in read_messages(tmp_path / "run.mcap", ["/controller/tank"])]
+    ts, es = np.array([t for t, _ in tank]), np.array([e for _, e in tank])
+
+    def at(t):
+        return es[np.searchsorted(ts, t)]
+
+    assert at(17.7) - at(13.0) > 0
+    assert at(25.5) - at(19.6) > 1e-4
 
 
 def test_golden_execution_json(admittance):
