@@ -74,7 +74,7 @@ def execute(plan_path: Path | None, case_path: Path | None, out: Path, scenario:
             elif kind == "suture":
                 summary = runner.execute_suture_plan(plan_path, tmp, teleop=teleop is not None,
                                                      fixture_rotation=fixture_rotation == "on", seed=seed)
-                summary = {"ok": True, **summary}
+                summary = {"ok": bool(summary.get("safe")), **summary}  # same rule as needle runs: exit 4 unless safe
                 res = None
             else:
                 res = runner.execute_plan(plan_path, case_path, tmp, scenario=scenario, seed=seed, teleop=teleop)
