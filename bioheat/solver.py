@@ -31,7 +31,6 @@ steps of a segment in ``lax.fori_loop``. Failures come back as a status
 from __future__ import annotations
 
 import dataclasses
-import functools
 import logging
 import math
 from typing import NamedTuple, Sequence

@@ -131,18 +131,6 @@ def sphere_steady(spacing_m: float = 5e-4, box_m: float = 24e-3, radius_m: float
                       res.rhs_evaluations)
 
 
-def numerical_front_m(h_field: np.ndarray, x_m: np.ndarray, h_half: float) -> float:
-    """Position where the enthalpy first rises through ``h_half`` (linear interpolation)."""
-    above = np.nonzero(h_field >= h_half)[0]
-    if len(above) == 0:
-        return float(x_m[-1])
-    i = int(above[0])
-    if i == 0:
-        return float(x_m[0])
-    h0, h1 = h_field[i - 1], h_field[i]
-    return float(x_m[i - 1] + (h_half - h0) / (h1 - h0) * (x_m[i] - x_m[i - 1]))
-
-
 def neumann_front(spacing_m: float = 5e-4, length_m: float = 60e-3, time_s: float = 300.0, scheme: str = "rkl2",
                   wall_c: float = -145.0, initial_c: float = 37.0, freezing_c: float = -1.0) -> Validation:
     """1-D freezing from a cold wall, no perfusion, isothermal phase change, against Neumann's front."""
