@@ -157,21 +157,44 @@ def _iceballs_from_case(case: CryoCase, plan: CryoPlan):
     return centers, dirs, a, c
 
 
-def _grid_over(boxes: list[np.ndarray], spacing: float) -> tuple[np.ndarray, tuple[int, int, int], np.ndarray]:
+def _grid_over(boxes: list[np.ndarray], spacing: float) -> tuple[tuple[int, int, int], np.ndarray]:
+    """A regular grid covering every (lo, hi) box: (shape, origin)."""
     lo = np.min([b[0] for b in boxes], axis=0) - 2 * spacing
     hi = np.max([b[1] for b in boxes], axis=0) + 2 * spacing
     shape = tuple(int(np.ceil((hi[k] - lo[k]) / spacing)) + 1 for k in range(3))
-    axes = [lo[k] + spacing * np.arange(shape[k]) for k in range(3)]
-    pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    return pts, shape, lo
+    return shape, lo
 
 
-def _union_inside(points: np.ndarray, centers, dirs, a, c, chunk: int = 200_000) -> np.ndarray:
-    out = np.zeros(len(points), bool)
-    for s in range(0, len(points), chunk):
-        q = ellipsoid_membership(points[s : s + chunk], centers, dirs, a, c)
-        out[s : s + chunk] = (q <= 1.0).any(axis=1)
-    return out
+def _coords(flat_idx: np.ndarray, shape, lo: np.ndarray, h: float) -> np.ndarray:
+    """(n, 3) coordinates of grid nodes given by flat indices."""
+    return lo + h * np.stack(np.unravel_index(flat_idx, shape), axis=-1)
+
+
+def _box_slices(box_lo, box_hi, shape, lo, h) -> tuple[slice, slice, slice]:
+    i0 = np.clip(np.floor((np.asarray(box_lo) - lo) / h).astype(int), 0, np.asarray(shape))
+    i1 = np.clip(np.ceil((np.asarray(box_hi) - lo) / h).astype(int) + 1, 0, np.asarray(shape))
+    return tuple(slice(int(i0[k]), int(i1[k])) for k in range(3))
+
+
+def _union_field(shape, lo, h, centers, dirs, a, c) -> np.ndarray:
+    """max_i (1 - sqrt(q_i)) on the grid: >= 0 inside the union of ellipsoids, smooth across its
+    boundary. Each ellipsoid is evaluated only on its bounding box grown by two nodes; elsewhere the
+    field is -1 (outside, and far from the zero level)."""
+    field = np.full(shape, -1.0, dtype=np.float64)
+    for k in range(len(centers)):
+        r = max(a[k], c[k]) + 2 * h
+        sl = _box_slices(centers[k] - r, centers[k] + r, shape, lo, h)
+        axes = [lo[d] + h * np.arange(sl[d].start, sl[d].stop) for d in range(3)]
+        if any(len(ax) == 0 for ax in axes):
+            continue
+        dx, dy, dz = (axes[d][:, None, None] if d == 0 else axes[d][None, :, None] if d == 1 else axes[d][None, None, :]
+                      for d in range(3))
+        dx, dy, dz = dx - centers[k][0], dy - centers[k][1], dz - centers[k][2]
+        par = dx * dirs[k][0] + dy * dirs[k][1] + dz * dirs[k][2]
+        perp2 = dx * dx + dy * dy + dz * dz - par * par
+        q = perp2 / a[k] ** 2 + par * par / c[k] ** 2
+        np.maximum(field[sl], 1.0 - np.sqrt(q), out=field[sl])
+    return field
 
 
 def _min_margin_m(tumor_mesh, centers, dirs, a, c, spacing: float) -> float:
@@ -179,30 +202,22 @@ def _min_margin_m(tumor_mesh, centers, dirs, a, c, spacing: float) -> float:
 
     The union boundary is found by marching cubes of the smooth field 1 - min_i sqrt(q_i) on a fine
     grid around the tumour; positive: the union reaches that far beyond every tumour point.
+    Accuracy is set by the grid: about a tenth of the spacing for smooth boundaries.
     """
     import mcubes
     import trimesh
-
-    lo = tumor_mesh.bounds[0] - MARGIN_SEARCH_M
-    hi = tumor_mesh.bounds[1] + MARGIN_SEARCH_M
-    h = spacing
-    shape = tuple(int(np.ceil((hi[k] - lo[k]) / h)) + 1 for k in range(3))
-    axes = [lo[k] + h * np.arange(shape[k]) for k in range(3)]
-    pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    field = np.empty(len(pts))
-    for s in range(0, len(pts), 200_000):
-        q = ellipsoid_membership(pts[s : s + 200_000], centers, dirs, a, c)
-        field[s : s + 200_000] = 1.0 - np.sqrt(q.min(axis=1))
-    vol = field.reshape(shape)
     import trimesh.sample as tsample
 
-    samples, _ = tsample.sample_surface_even(tumor_mesh, 4000, seed=0)
-    samples = np.vstack([samples, tumor_mesh.vertices])
+    shape, lo = _grid_over([np.array([tumor_mesh.bounds[0] - MARGIN_SEARCH_M, tumor_mesh.bounds[1] + MARGIN_SEARCH_M])],
+                           spacing)
+    vol = _union_field(shape, lo, spacing, centers, dirs, a, c)
     if vol.max() <= 0:
         return -float("inf")
+    samples, _ = tsample.sample_surface_even(tumor_mesh, 4000, seed=0)
+    samples = np.vstack([samples, tumor_mesh.vertices])
     padded = np.pad(vol, 1, constant_values=-1.0)
     verts, faces = mcubes.marching_cubes(padded, 0.0)
-    verts = (verts - 1.0) * h + lo
+    verts = (verts - 1.0) * spacing + lo
     union = trimesh.Trimesh(verts, faces, process=True)
     if union.volume < 0:
         union.invert()
@@ -253,18 +268,20 @@ def verify_plan(case: CryoCase, anatomy: Anatomy, plan: CryoPlan, spacing_m: flo
     boxes = [np.array([tumor.bounds[0] - margin, tumor.bounds[1] + margin])]
     ext = np.maximum(a, c)[:, None]
     boxes.append(np.array([(centers - ext).min(0), (centers + ext).max(0)]))
-    pts, shape, lo = _grid_over(boxes, spacing_m)
+    shape, lo = _grid_over(boxes, spacing_m)
     voxel_ml = spacing_m**3 * 1e6
-    frozen = _union_inside(pts, centers, dirs, a, c)
+    frozen = (_union_field(shape, lo, spacing_m, centers, dirs, a, c) >= 0.0).ravel()
     tumor_surface = _Surface(tumor)
     # signed distance to the tumour only where it can change an answer: inside the tumour box grown
     # by the margin and the healthy shell; anything farther is outside both by construction
     def in_box(grow: float) -> np.ndarray:
-        return np.all((pts >= tumor.bounds[0] - grow) & (pts <= tumor.bounds[1] + grow), axis=1)
+        m = np.zeros(shape, bool)
+        m[_box_slices(tumor.bounds[0] - grow, tumor.bounds[1] + grow, shape, lo, spacing_m)] = True
+        return m.ravel()
 
-    near = in_box(margin + spacing_m) | (frozen & in_box(cons.healthy_shell_mm * constants.MM + spacing_m))
-    sd_tumor = np.full(len(pts), np.inf)
-    sd_tumor[near] = tumor_surface.signed_distance(pts[near])
+    near = np.flatnonzero(in_box(margin + spacing_m) | (frozen & in_box(cons.healthy_shell_mm * constants.MM + spacing_m)))
+    sd_tumor = np.full(frozen.size, np.inf)
+    sd_tumor[near] = tumor_surface.signed_distance(_coords(near, shape, lo, spacing_m))
     in_tumor = sd_tumor <= 0
     n_tumor = int(in_tumor.sum())
     coverage = float((in_tumor & frozen).sum() / max(n_tumor, 1))
@@ -281,7 +298,7 @@ def verify_plan(case: CryoCase, anatomy: Anatomy, plan: CryoPlan, spacing_m: flo
     # -- healthy tissue frozen, per structure (voxels inside the structure, outside the tumour)
     body = _Surface(anatomy.skin.mesh)
     healthy = frozen & ~in_tumor
-    hp = pts[healthy]
+    hp = _coords(np.flatnonzero(healthy), shape, lo, spacing_m)
     in_body = body.inside(hp)
     healthy_ml = {"total": float(in_body.sum() * voxel_ml)}
     for s in (*anatomy.organs, *anatomy.forbidden):

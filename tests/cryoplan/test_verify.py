@@ -95,3 +95,19 @@ def test_segment_distance_against_brute_force():
         brute = np.min(np.linalg.norm(a[:, None] - b[None], axis=2))
         assert segment_distance(p0, p1, q0, q1) == pytest.approx(brute, abs=2e-2)
         assert segment_distance(p0, p1, q0, q1) <= brute + 1e-12
+
+
+def test_union_field_agrees_with_membership_on_the_grid():
+    from cryoplan.verify import _coords, _union_field
+
+    rng = np.random.default_rng(2)
+    centers = rng.normal(scale=5e-3, size=(3, 3))
+    dirs = rng.normal(size=(3, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    a, c = np.array([4e-3, 6e-3, 5e-3]), np.array([9e-3, 7e-3, 12e-3])
+    lo, h, shape = np.array([-0.03, -0.03, -0.03]), 1e-3, (61, 61, 61)
+    field = _union_field(shape, lo, h, centers, dirs, a, c).ravel()
+    pts = _coords(np.arange(field.size), shape, lo, h)
+    inside = (ellipsoid_membership(pts, centers, dirs, a, c) <= 1.0).any(axis=1)
+    assert np.array_equal(field >= 0.0, inside)
+    assert inside.sum() > 1000
