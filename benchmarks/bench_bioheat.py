@@ -170,7 +170,10 @@ def main() -> int:
               f"tumour + 2 cm, 25 min protocol, solved on {box}")
         print(f"  RKL2: {r.steps} super steps, {r.rhs_evaluations} evaluations "
               f"(forward Euler would need {int(np.ceil(Protocol().total_s / (0.9 * solver.stable_dt_s(solver.medium_from_labels(r.labels, r.tissues), 5e-4))))})")
-        print(f"  time to check {wall:.1f} s  (goal 60 s: {wall / 60:.2f}x of it; aim 20 s: {wall / 20:.2f}x)")
+        print(f"  time to check {wall:.1f} s  (goal 60 s: {wall / 60:.2f}x of it; aim 20 s: {wall / 20:.2f}x); "
+              + ", ".join(f"{k} {v:.1f} s" for k, v in m["timings_s"].items()))
+        print(f"  solve: {r.grid.size * r.rhs_evaluations / m['timings_s']['solve'] / 1e6:.1f} M voxel evaluations/s "
+              f"(compile included)")
         print(f"  tumour below -20 C {100 * m['tumor_fraction_lethal']:.1f} %, margin "
               f"{m['margin_mm'] if m['margin_mm'] is None else round(m['margin_mm'], 2)} mm, "
               f"lethal {m['lethal_volume_ml']:.2f} mL, frozen {m['frozen_volume_ml']:.2f} mL")

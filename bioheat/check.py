@@ -154,6 +154,7 @@ def check_geometry(target: Region, others: Sequence[Region], probes: Sequence[Pr
     if not target_mask.any():
         raise BioheatInputError(f"target {target.name}: no voxel centre inside its mesh at {spacing_m * 1e3:g} mm")
     held = probe_mask(grid, probes)
+    t_voxelised = time.perf_counter()
     centre = np.round(grid.ijk_from_ras_m(target.vertices_ras_m.mean(axis=0))[0]).astype(int)
     record_full = tuple(int(np.clip(c, 0, n - 1)) for c, n in zip(centre, grid.shape))
     reach = reach_m
@@ -177,12 +178,15 @@ def check_geometry(target: Region, others: Sequence[Region], probes: Sequence[Pr
             break
         log.info("bioheat: the solve box's edge cooled by %.2f C: widening its reach", drop)
         reach *= 1.5
+    t_solved = time.perf_counter()
     tmin = np.full(grid.shape, BODY_TEMPERATURE_C, np.float32)
     tmin[sl] = res.temperature_min_c
     records = _embed_records(res.records, box, grid.shape, record_full)
     metrics = measure(grid, tmin, labels, target, ordered, target_mask, lethal_isotherm_c, healthy_shell_m)
     runtime = time.perf_counter() - t_start
     metrics["runtime_s"] = runtime
+    metrics["timings_s"] = {"voxelise": t_voxelised - t_start, "solve": t_solved - t_voxelised,
+                            "measure": runtime - (t_solved - t_start)}
     metrics["solve_box_shape"] = list(sub.shape)
     metrics["solve_box_edge_drop_c"] = drop
     return BioheatResult(grid, labels, tuple(t.name for t in tissue_list), tuple(r.name for r in ordered), target_mask,

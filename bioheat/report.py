@@ -76,6 +76,7 @@ class Metrics(Strict):
     min_temperature_in_tumor_c: float
     max_temperature_in_tumor_c: float
     runtime_s: float
+    timings_s: dict[str, float] = Field(description="voxelise, solve (compile included), measure.")
     solve_box_shape: list[int] = Field(min_length=3, max_length=3, description="Part of the grid the equation was "
                                        "solved on (the probes' reach); body temperature beyond it.")
     solve_box_edge_drop_c: float = Field(description="How far the solve box's inner faces cooled below body "
