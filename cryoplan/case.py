@@ -14,11 +14,11 @@ from typing import Annotated, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
+from pydantic import Field, PrivateAttr, ValidationError, field_validator, model_validator
 
 from cryoplan import constants
 from cryoplan.errors import CaseError
-from cryoplan.version import git_describe, isur_version
+from cryoplan.formats import Generator, Strict, generator_stamp  # noqa: F401 (re-exported)
 
 CASE_SCHEMA_VERSION = 1
 CASE_FILE_NAME = "case.yaml"
@@ -28,22 +28,6 @@ Name = Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9_\-]*$", max_length=64)
 Category = Literal[
     "tumor", "kidney", "liver", "spleen", "colon", "bowel", "pancreas", "bone", "vessel", "muscle", "skin", "body", "other"
 ]
-
-
-class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class Generator(Strict):
-    """Who wrote a file: the isur version and the source tree's git describe."""
-
-    name: str = "isur"
-    version: str
-    git: str | None = None
-
-
-def generator_stamp() -> Generator:
-    return Generator(version=isur_version(), git=git_describe())
 
 
 class MeshSource(Strict):

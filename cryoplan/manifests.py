@@ -11,7 +11,9 @@ import sys
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, Field
+
+from cryoplan.formats import Generator, Strict
 
 SCHEMAS = Path(__file__).resolve().parents[1] / "docs" / "schemas"
 MANIFEST_SCHEMA_VERSION = 1
@@ -19,18 +21,11 @@ MANIFEST_SCHEMA_VERSION = 1
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class ManifestGenerator(_Strict):
-    name: str = "isur"
-    version: str
-    git: str | None = None
+class ManifestGenerator(Generator):
     module: str = Field(description="The generating module.")
 
 
-class PhantomEntry(_Strict):
+class PhantomEntry(Strict):
     case_id: str
     path: str = Field(description="Case folder, relative to the manifest.")
     description: str
@@ -41,7 +36,7 @@ class PhantomEntry(_Strict):
     grid_holes: Annotated[list[int], Field(min_length=2, max_length=2)]
 
 
-class PhantomManifest(_Strict):
+class PhantomManifest(Strict):
     schema_version: Literal[1] = MANIFEST_SCHEMA_VERSION
     kind: Literal["cryo_phantoms"] = "cryo_phantoms"
     generator: ManifestGenerator
@@ -50,12 +45,12 @@ class PhantomManifest(_Strict):
     cases: list[PhantomEntry]
 
 
-class TemplatePlacement(_Strict):
+class TemplatePlacement(Strict):
     shifts_mm: dict[str, Vec3] = Field(description="How far each template structure moved from its phantom-relative place.")
     skin_y_mm: float = Field(description="RAS y of the flat posterior skin (the grid plane).")
 
 
-class KitsEntry(_Strict):
+class KitsEntry(Strict):
     case_id: str
     path: str = Field(description="Case folder, relative to the manifest.")
     source_case: str = Field(description="The KiTS19 case folder, e.g. case_00000.")
@@ -72,18 +67,18 @@ class KitsEntry(_Strict):
     template: TemplatePlacement
 
 
-class SkippedComponent(_Strict):
+class SkippedComponent(Strict):
     source_case: str
     component: int = Field(ge=1)
     volume_ml: float
 
 
-class FailedCase(_Strict):
+class FailedCase(Strict):
     source_case: str
     error: str
 
 
-class KitsManifest(_Strict):
+class KitsManifest(Strict):
     schema_version: Literal[1] = MANIFEST_SCHEMA_VERSION
     kind: Literal["cryo_kits_import"] = "cryo_kits_import"
     generator: ManifestGenerator

@@ -13,18 +13,15 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, model_validator
 
 from cryoplan import constants
-from cryoplan.case import Generator, _format_validation_error
+from cryoplan.case import _format_validation_error
+from cryoplan.formats import Generator, Strict
 from cryoplan.errors import PlanError
 
 PLAN_SCHEMA_VERSION = 1
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
-
-
-class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 def _unit(v: list[float], name: str) -> None:

@@ -11,20 +11,12 @@ import sys
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import ConfigDict, Field
+
+from cryoplan.formats import Generator, Strict, generator_stamp  # noqa: F401 (re-exported)
 
 EXECUTION_SCHEMA_VERSION = 1
 SCHEMA_PATH = Path(__file__).resolve().parents[1] / "docs" / "schemas" / "execution.schema.json"
-
-
-class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class Generator(Strict):
-    name: str = "isur"
-    version: str
-    git: str | None = None
 
 
 class TankSummary(Strict):
@@ -94,12 +86,6 @@ def execution_json_schema() -> dict:
 
 def dump(ex: Execution) -> str:
     return json.dumps(ex.model_dump(mode="json", by_alias=True), indent=2, sort_keys=True) + "\n"
-
-
-def generator_stamp() -> Generator:
-    from cryoplan.version import git_describe, isur_version
-
-    return Generator(version=isur_version(), git=git_describe())
 
 
 def main() -> int:

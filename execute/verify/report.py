@@ -10,7 +10,10 @@ from importlib import metadata
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import ConfigDict, Field
+
+from cryoplan.formats import Generator as BaseGenerator
+from cryoplan.formats import Strict
 
 from execute.verify.promela import Model
 from execute.verify.spin import Outcome
@@ -18,18 +21,12 @@ from execute.verify.spin import Outcome
 SCHEMA_VERSION = 1
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class Generator(_Strict):
+class Generator(BaseGenerator):
     name: str = "isur verify supervisor"
-    version: str
-    git: str | None = None
     spin: str | None = None
 
 
-class TraceStep(_Strict):
+class TraceStep(Strict):
     """One step of a counterexample, in the chart's names."""
 
     step: Literal["init", "environment", "macro", "cycle_start"]
@@ -44,7 +41,7 @@ class TraceStep(_Strict):
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
 
 
-class PropertyResult(_Strict):
+class PropertyResult(Strict):
     name: str
     kind: Literal["ltl", "deadlock", "assertions"]
     ltl: str | None = Field(None, description="spin LTL over the model's propositions (null: built-in check)")
@@ -57,7 +54,7 @@ class PropertyResult(_Strict):
     complete: bool = True
 
 
-class ChartReport(_Strict):
+class ChartReport(Strict):
     chart: str
     source: str
     sha256: str
@@ -72,7 +69,7 @@ class ChartReport(_Strict):
     all_hold: bool
 
 
-class VerifyReport(_Strict):
+class VerifyReport(Strict):
     schema_version: Literal[1] = SCHEMA_VERSION
     generator: Generator
     charts: list[ChartReport]
