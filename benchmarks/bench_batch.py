@@ -1,7 +1,7 @@
 """Batch scaling: throughput of 2 local workers relative to 1 worker on the planning stage,
 both measured in this process on the same tasks (the issue's goal: at least 1.7x on a 2-core machine).
 
-    .venv/bin/python benchmarks/bench_batch.py [--cases N] [--planner thesis] [--repeat 1]
+    .venv/bin/python benchmarks/bench_batch.py [--cases N] [--planner thesis [--planner baseline]] [--repeat 1]
 
 Each run uses a fresh store and a fresh local cluster; before the clock starts, every worker
 imports the planner and the verifier (start-up is not work). The makespan is from the first
@@ -25,6 +25,7 @@ sys.path.insert(0, str(ROOT))
 
 from cli.batching.runner import run_batch  # noqa: E402
 from cli.batching.store import Store  # noqa: E402
+from cli.batching import tasks as tasks_mod  # noqa: E402
 from cli.batching.tasks import build_tasks, discover_cases, registry  # noqa: E402
 
 PHANTOMS = ROOT / "datasets" / "phantoms"
@@ -37,6 +38,13 @@ def _warm(client) -> None:
         import cryoplan.verify  # noqa: F401
 
     client.run(imports)
+
+
+def build(cases, planners: list[str]):
+    """The tasks, with the code version of the source tree as it is now (other work may edit it
+    between runs; workers refuse tasks keyed for other code)."""
+    tasks_mod._package_source_hash.cache_clear()
+    return build_tasks(cases, ["plan"], planners, [{}], 0, registry())
 
 
 def run(tasks, workers: int) -> dict:
@@ -62,18 +70,20 @@ def run(tasks, workers: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=10, help="phantom cases (from datasets/phantoms)")
-    ap.add_argument("--planner", default="thesis")
+    ap.add_argument("--planner", action="append", choices=["thesis", "baseline"],
+                    help="repeat for both (more tasks: less idle time at the end) [default: thesis]")
     ap.add_argument("--repeat", type=int, default=1, help="pairs of runs (1 worker, then 2 workers)")
     a = ap.parse_args()
+    planners = a.planner or ["thesis"]
     cases = discover_cases(PHANTOMS)[: a.cases]
-    tasks = build_tasks(cases, ["plan"], [a.planner], [{}], 0, registry())
-    print(f"plan stage, planner {a.planner}, {len(tasks)} phantom cases, {os.cpu_count()} CPU cores, "
+    tasks = build(cases, planners)
+    print(f"plan stage, planners {', '.join(planners)}, {len(tasks)} tasks on {len(cases)} phantom cases, {os.cpu_count()} CPU cores, "
           f"load average before {os.getloadavg()[0]:.2f}")
     ratios = []
     for i in range(a.repeat):
         res = {}
         for n in (1, 2):
-            r = res[n] = run(tasks, n)
+            r = res[n] = run(build(cases, planners), n)
             print(f"  {n} worker{'s' if n > 1 else ' '}: makespan {r['makespan_s']:.1f} s, {r['tasks_per_min']:.2f} tasks/min; "
                   f"task wall time {r['task_s_sum']:.1f} s, CPU {r['cpu_s_sum']:.1f} s "
                   f"(CPU share {r['cpu_s_sum'] / r['makespan_s']:.2f} cores); {r['statuses']}; "
