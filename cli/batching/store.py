@@ -25,9 +25,10 @@ import time
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import Field, ValidationError
 
-from cli.batching.tasks import FINAL_STATUSES, BatchError, _isur_version
+from cli.batching.tasks import FINAL_STATUSES, BatchError
+from cryoplan.formats import Generator, Strict, generator_stamp
 
 log = logging.getLogger(__name__)
 
@@ -40,22 +41,6 @@ SCHEMA_DIR = Path(__file__).resolve().parents[2] / "docs" / "schemas"
 
 Scalar = float | int | bool | str | None
 Status = Literal[FINAL_STATUSES]  # type: ignore[valid-type]
-
-
-class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class Generator(Strict):
-    name: str = "isur"
-    version: str
-    git: str | None = None
-
-
-def generator_stamp() -> Generator:
-    from cryoplan.version import git_describe
-
-    return Generator(version=_isur_version(), git=git_describe())
 
 
 class BatchMarker(Strict):
