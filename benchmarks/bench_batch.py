@@ -55,8 +55,10 @@ def run(tasks, workers: int) -> dict:
         def on_client(client) -> None:
             _warm(client)
             t_submit["t"] = time.time()
+            t_submit["cpu"] = time.process_time()
 
         summary = run_batch(tasks, store, workers=workers, timeout_s=1800, on_client=on_client)
+        parent_cpu = time.process_time() - t_submit["cpu"]  # includes the cluster's shutdown
         records = store.records()
     if summary.ran != len(tasks):
         raise SystemExit(f"{workers} workers: only {summary.ran} of {len(tasks)} tasks ran")
@@ -64,7 +66,7 @@ def run(tasks, workers: int) -> dict:
     busy = sum(r.runtime_s for r in records)
     cpu = sum(r.cpu_s or 0.0 for r in records)
     return {"workers": workers, "makespan_s": makespan, "tasks_per_min": 60 * len(tasks) / makespan,
-            "task_s_sum": busy, "cpu_s_sum": cpu, "statuses": summary.statuses}
+            "task_s_sum": busy, "cpu_s_sum": cpu, "parent_cpu_s": parent_cpu, "statuses": summary.statuses}
 
 
 def main() -> None:
@@ -86,7 +88,8 @@ def main() -> None:
             r = res[n] = run(build(cases, planners), n)
             print(f"  {n} worker{'s' if n > 1 else ' '}: makespan {r['makespan_s']:.1f} s, {r['tasks_per_min']:.2f} tasks/min; "
                   f"task wall time {r['task_s_sum']:.1f} s, CPU {r['cpu_s_sum']:.1f} s "
-                  f"(CPU share {r['cpu_s_sum'] / r['makespan_s']:.2f} cores); {r['statuses']}; "
+                  f"(CPU share {r['cpu_s_sum'] / r['makespan_s']:.2f} cores); this process (scheduler, nannies, "
+                  f"runner) {r['parent_cpu_s']:.1f} s CPU; {r['statuses']}; "
                   f"load average after {os.getloadavg()[0]:.2f}")
         ratios.append(res[2]["tasks_per_min"] / res[1]["tasks_per_min"])
         print(f"throughput 2 workers / 1 worker: {ratios[-1]:.2f}x (goal >= 1.7x); CPU per task "
