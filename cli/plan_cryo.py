@@ -41,9 +41,19 @@ def _json_default(obj):
               help="Override a planner parameter (see docs/plan-cryo.md); repeatable.")
 @click.option("--repair", is_flag=True, help="Try to close holes in non-watertight meshes instead of refusing them.")
 @click.option("--no-figure", is_flag=True, help="Skip overview.png (faster).")
+@click.option("--verify", "bioheat_verify", is_flag=True,
+              help="Check the plan with the bioheat simulation and adjust it (longer freezes, more or moved probes) "
+                   "until the simulated lethal isotherm covers the tumour; outputs in bioheat/.")
+@click.option("--verify-spacing-mm", type=click.FloatRange(0.2, 3.0), default=0.5, show_default=True,
+              help="Voxel spacing of the bioheat check.")
+@click.option("--protocol", "protocol_text", default="freeze:10m,thaw:5m,freeze:10m", show_default=True,
+              help="Freeze/thaw protocol of the bioheat check.")
+@click.option("--verify-rounds", type=click.IntRange(1, 8), default=4, show_default=True,
+              help="Most bioheat simulations the --verify loop runs.")
 @force_option
 @json_option
 def cryo(case_path: Path, out: Path, planner: str, seed: int, params: tuple[str, ...], repair: bool, no_figure: bool,
+         bioheat_verify: bool, verify_spacing_mm: float, protocol_text: str, verify_rounds: int,
          force: bool, as_json: bool) -> None:
     """Choose the number of cryoprobes and each needle's grid hole and tip so that the iceballs
     cover the tumour (plus the case's margin) while respecting every insertion constraint.
@@ -61,14 +71,40 @@ def cryo(case_path: Path, out: Path, planner: str, seed: int, params: tuple[str,
     resolve_params(overrides)  # bad --param: exit 2 before any work
     if out.exists() and out.is_dir() and any(out.iterdir()) and not force:
         raise CommandError(f"{out}: output directory is not empty (use --force to replace it)")
+    loop = None
+    if bioheat_verify:
+        from bioheat.probes import Protocol
+
+        protocol = Protocol.parse(protocol_text)  # bad --protocol: exit 2 before any work
     with progress(f"planning {case_path}", total=None) as advance:
         case = load_case(case_path)
         anatomy = load_anatomy(case, repair=repair)
-        outcome = plan_case(case, anatomy, planner=planner, params=overrides, seed=seed,
-                            progress=lambda msg: advance(0, msg))
+        if bioheat_verify:
+            from bioheat.loop import plan_and_check
+
+            loop = plan_and_check(case, anatomy, planner=planner, params=overrides, seed=seed,
+                                  spacing_m=verify_spacing_mm * 1e-3, protocol=protocol, max_rounds=verify_rounds,
+                                  progress=lambda msg: advance(0, msg))
+            outcome = loop.outcome
+        else:
+            outcome = plan_case(case, anatomy, planner=planner, params=overrides, seed=seed,
+                                progress=lambda msg: advance(0, msg))
     plan = outcome.plan
     with atomic_output_dir(out, force) as tmp:
-        (tmp / "report.md").write_text(outcome.report_md)
+        report_md = outcome.report_md
+        if loop is not None and plan is not None:
+            from cryoplan.report import render_report
+
+            # the plan may have changed in the loop: describe the final one, then the loop's rounds
+            report_md = render_report(case, plan, outcome.diagnostics, outcome.verify) if outcome.verify else report_md
+            report_md += loop.report_md()
+            if loop.check is not None:
+                from bioheat.outputs import write_outputs
+
+                (tmp / "bioheat").mkdir()
+                write_outputs(loop.check, tmp / "bioheat", case_id=case.case_id, plan_file="../plan.json",
+                              n_probes=len(plan.needles), figure=not no_figure)
+        (tmp / "report.md").write_text(report_md)
         (tmp / "diagnostics.json").write_text(
             json.dumps(outcome.diagnostics, indent=2, sort_keys=True, default=_json_default) + "\n")
         if plan is not None:
@@ -97,6 +133,8 @@ def cryo(case_path: Path, out: Path, planner: str, seed: int, params: tuple[str,
         "runtime_s": None if plan is None else plan.provenance.runtime_s,
         "timings_s": outcome.diagnostics.get("timings_s"),
     }
+    if loop is not None:
+        summary["bioheat"] = {"covered": loop.covered, "rounds": loop.rounds, "iceball_scale": loop.iceball_scale}
     if as_json:
         echo_json(summary)
     elif plan is not None:
@@ -104,6 +142,10 @@ def cryo(case_path: Path, out: Path, planner: str, seed: int, params: tuple[str,
         click.echo(f"{case.case_id}: {len(plan.needles)} needles ({planner}), coverage {100 * m.tumor_coverage:.2f} %, "
                    f"min margin {m.min_margin_mm if m.min_margin_mm is None else round(m.min_margin_mm, 2)} mm, "
                    f"healthy frozen {m.healthy_frozen_ml.get('total', 0):.1f} mL -> {out}")
+    if loop is not None and plan is not None and not loop.covered:
+        raise CheckFailed(f"{case.case_file}: the simulated lethal isotherm covers "
+                          f"{100 * loop.rounds[-1]['tumor_fraction_lethal']:.1f} % of the tumour after "
+                          f"{len(loop.rounds)} bioheat rounds (plan and bioheat/ written to {out}; see report.md)")
     if plan is None:
         msg = outcome.diagnostics.get("message", "no admissible plan")
         if outcome.rejected_plan is not None:
