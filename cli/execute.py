@@ -74,7 +74,9 @@ def execute(plan_path: Path | None, case_path: Path | None, out: Path, scenario:
             elif kind == "suture":
                 summary = runner.execute_suture_plan(plan_path, tmp, teleop=teleop is not None,
                                                      fixture_rotation=fixture_rotation == "on", seed=seed)
-                summary = {"ok": bool(summary.get("safe")), **summary}  # same rule as needle runs: exit 4 unless safe
+                from execute.suture_task import SAFE_FINAL
+
+                summary = {"ok": summary["final_state"] in SAFE_FINAL, **summary}  # as needle runs: exit 4 unless safe
                 res = None
             else:
                 res = runner.execute_plan(plan_path, case_path, tmp, scenario=scenario, seed=seed, teleop=teleop)
