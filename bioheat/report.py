@@ -11,21 +11,13 @@ import sys
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
+
+from cryoplan.formats import Generator, Strict, generator_stamp  # noqa: F401 (re-exported)
 
 REPORT_SCHEMA_VERSION = 1
 VALIDATION_SCHEMA_VERSION = 1
 SCHEMAS = Path(__file__).resolve().parents[1] / "docs" / "schemas"
-
-
-class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class Generator(Strict):
-    name: str = "isur"
-    version: str
-    git: str | None = None
 
 
 class GridInfo(Strict):
@@ -118,12 +110,6 @@ class ValidationReport(Strict):
     errors: dict[str, Any]
     steps: int
     rhs_evaluations: int
-
-
-def generator_stamp() -> Generator:
-    from cryoplan.version import git_describe, isur_version
-
-    return Generator(version=isur_version(), git=git_describe())
 
 
 def schemas() -> dict[str, dict]:
