@@ -1,7 +1,8 @@
-"""Write the JSON Schema of every cryo file format into docs/schemas/.
+"""Write the JSON Schema of every isur file format into docs/schemas/.
 
-Run ``python docs/update_schemas.py``; tests/cryoplan/test_schemas.py fails when a
-published schema differs from the models.
+Run ``python docs/update_schemas.py``: it writes the cryo case and plan schemas and then runs
+each stage's own schema writer (``OTHER_WRITERS``). Each stage's tests fail when a published
+schema differs from its models (tests/cryoplan/test_schemas.py for the cryo ones).
 """
 
 from __future__ import annotations
@@ -24,11 +25,27 @@ def render(schema: dict) -> str:
     return json.dumps(schema, indent=2, sort_keys=True) + "\n"
 
 
+OTHER_WRITERS = (
+    "cryoplan.manifests",  # phantom and KiTS manifests
+    "sutureplan.schemas",  # suture case, calibration, plan, ground truth
+    "bioheat.report",  # bioheat.json, validation JSONs
+    "execute.report",  # execution.json
+    "execute.teleop_report",  # teleoperation and suture execution summaries
+    "execute.verify.report",  # spin verification report
+)
+
+
 def main() -> int:
+    import importlib
+
     SCHEMAS.mkdir(exist_ok=True)
     for name, schema in schemas().items():
         (SCHEMAS / name).write_text(render(schema))
         print(f"wrote docs/schemas/{name}")
+    for module in OTHER_WRITERS:
+        rc = importlib.import_module(module).main()
+        if rc:
+            return rc
     return 0
 
 
