@@ -121,7 +121,8 @@ def _scheduler(ctx, param, value: str | None) -> str | None:
 @click.option("--out", required=True, type=click.Path(path_type=Path),
               help="Output folder (a new or empty one, or an earlier batch's to resume or extend it).")
 @click.option("--stages", default="plan", show_default=True, callback=_stages,
-              help="Comma-separated stages: validate, plan, bioheat, execute (stages they need are added).")
+              help="Comma-separated stages: validate, plan, bioheat, execute (cryo cases), suture (suture "
+                   "cases); stages they need are added.")
 @click.option("--planner", "planners", multiple=True, default=("thesis",), show_default=True,
               type=click.Choice(["thesis", "baseline"]), help="Planner; repeat to compare planners.")
 @click.option("--param", "params", multiple=True, metavar="KEY=VALUE",

@@ -244,5 +244,38 @@ def run_execute(inp: TaskInput) -> StageOutput:
                        note="; ".join(problems))
 
 
+def run_suture(inp: TaskInput) -> StageOutput:
+    """Plan the stitches of a suture case (``sutureplan.plan.plan_suture``).
+
+    Metrics: stitches, wound length and width, suture length and its ratio to the wound; where the
+    case folder has a synthetic pad's ``truth.json``, the plan's errors against it
+    (``sutureplan.evaluate.compare``: RMS and max stitch-point error, worst spacing error, wound
+    length error, in mm). Artifacts: ``suture_plan.json``, ``overlay.png``, ``report.md``.
+    """
+    import tempfile
+    from pathlib import Path
+
+    from sutureplan.case import load_case
+    from sutureplan.plan import plan_suture, write_plan_outputs
+
+    loaded = load_case(inp.case_dir)
+    t0 = time.perf_counter()
+    result = plan_suture(loaded)
+    plan = result.plan
+    metrics: dict = {"plan_runtime_s": time.perf_counter() - t0, "stitches": len(plan.stitches),
+                     "wound_length_mm": plan.wound.length_mm, "mean_width_mm": plan.wound.mean_width_mm,
+                     "suture_length_mm": plan.suture_length_mm, "suture_to_wound_ratio": plan.suture_to_wound_ratio}
+    truth_file = inp.case_dir / "truth.json"
+    if truth_file.exists():
+        from sutureplan.evaluate import compare
+        from sutureplan.synthetic import SutureTruth
+
+        metrics.update(compare(plan, SutureTruth.model_validate_json(truth_file.read_text())))
+    with tempfile.TemporaryDirectory(prefix="isur-batch-suture-") as tmp:
+        paths = write_plan_outputs(result, Path(tmp))
+        artifacts = {p.name: p.read_bytes() for p in paths.values()}
+    return StageOutput("ok", metrics, artifacts, figure="overlay.png" if "overlay.png" in artifacts else None)
+
+
 def _jsonable(obj):
     return json.loads(json.dumps(obj, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))

@@ -69,7 +69,8 @@ class StageAdapter:
     ``run`` is ``"module:function"``, importable on the workers. ``packages`` are the source
     packages the stage executes (their code is hashed into the task key). ``needs`` is the
     stage whose output this one consumes. ``takes_params``: the stage receives the parameters
-    given without a stage prefix (the planner's). ``headline`` lists the metrics of the summary table,
+    given without a stage prefix (the planner's). ``kinds``: the case kinds (``kind`` in case.yaml)
+    it applies to; other cases get no task of this stage. ``headline`` lists the metrics of the summary table,
     ``worst`` lists ``(metric, "min" | "max")`` pairs: the direction in which a case is worse,
     then tie-breakers.
     """
@@ -80,6 +81,7 @@ class StageAdapter:
     needs: str | None = None
     uses_planner: bool = False
     takes_params: bool = False
+    kinds: tuple[str, ...] = ("cryo",)
     headline: tuple[str, ...] = ()
     worst: tuple[tuple[str, str], ...] = ()
     description: str = ""
@@ -107,6 +109,13 @@ def registry() -> dict[str, StageAdapter]:
                       "healthy_frozen_ml.total", "runtime_s"),
             worst=(("tumor_fraction_lethal", "min"), ("margin_mm", "min")),
             description="check the plan with the bioheat simulation (bioheat.check)",
+        ),
+        "suture": StageAdapter(
+            "suture", "cli.batching.stages:run_suture", ("sutureplan",), kinds=("suture",),
+            headline=("stitches", "rms_mm", "max_mm", "spacing_error_mm", "length_error_mm", "suture_to_wound_ratio"),
+            worst=(("max_mm", "max"), ("rms_mm", "max")),
+            description="plan the stitches of suture cases (sutureplan.plan.plan_suture); errors against truth.json "
+                        "where a synthetic pad has one",
         ),
         "execute": StageAdapter(
             "execute", "cli.batching.stages:run_execute", ("cryoplan", "sutureplan", "execute"), needs="plan",
@@ -163,6 +172,7 @@ class CaseRef:
     case_id: str
     case_dir: Path
     input_hash: str
+    kind: str = "cryo"
 
 
 @dataclass(frozen=True)
@@ -254,15 +264,19 @@ def code_version_of(packages: tuple[str, ...] | list[str], run: str) -> str:
     return ";".join(dict.fromkeys(parts))
 
 
-def _case_id_of(case_dir: Path) -> str:
+def _case_id_and_kind(case_dir: Path) -> tuple[str, str]:
+    """``case_id`` (default: the folder name) and ``kind`` (default: cryo) of a case.yaml; a file
+    that does not parse is left to the stage to report."""
     import yaml
 
     try:
         data = yaml.safe_load((case_dir / CASE_FILE_NAME).read_text())
     except (OSError, yaml.YAMLError, UnicodeDecodeError):
         data = None
-    cid = data.get("case_id") if isinstance(data, dict) else None
-    return str(cid) if isinstance(cid, (str, int)) and str(cid) else case_dir.name
+    data = data if isinstance(data, dict) else {}
+    cid, kind = data.get("case_id"), data.get("kind", "cryo")
+    return (str(cid) if isinstance(cid, (str, int)) and str(cid) else case_dir.name,
+            str(kind) if isinstance(kind, str) else "cryo")
 
 
 def _read_manifest(path: Path) -> list[Path]:
@@ -317,11 +331,11 @@ def discover_cases(dataset: str | Path) -> list[CaseRef]:
         raise BatchError(f"{p}: no case folders (folders with a {CASE_FILE_NAME}) found")
     cases, seen = [], {}
     for d in dirs:
-        cid = _case_id_of(d)
+        cid, kind = _case_id_and_kind(d)
         if cid in seen:
             raise BatchError(f"{p}: case id {cid!r} appears twice ({seen[cid]} and {d})")
         seen[cid] = d
-        cases.append(CaseRef(cid, d, hash_folder(d)))
+        cases.append(CaseRef(cid, d, hash_folder(d), kind))
     return cases
 
 
@@ -415,6 +429,8 @@ def build_tasks(cases: list[CaseRef], stages: list[str], planners: list[str], pa
                 made: dict[str, str] = {}
                 for s in order:
                     ad = adapters[s]
+                    if case.kind not in ad.kinds:
+                        continue
                     p = stage_params(s, params, adapters)
                     upstream = made.get(ad.needs) if ad.needs else None
                     who = planner if ad.uses_planner else None

@@ -287,3 +287,35 @@ def test_cli_bad_input_is_one_line_exit_2_no_output(tmp_path, monkeypatch, capsy
     assert len(lines) == 1 and lines[0].startswith("isur: error: ") and message in lines[0], err
     assert not (tmp_path / "o").exists()
     assert sorted(p.name for p in (tmp_path / "mine").iterdir()) == ["keep.txt"]
+
+
+# ---------------------------------------------------------------------------------------------
+# case kinds: cryo stages on cryo cases, the suture stage on suture cases
+
+SUTURE_PADS = ROOT / "datasets" / "suture_pads"
+
+
+def test_stages_apply_to_their_case_kind(tmp_path):
+    bs.make_cases(tmp_path / "ds", 2)
+    pad = tmp_path / "ds" / "pad"
+    pad.mkdir()
+    (pad / "case.yaml").write_text("schema_version: 1\nkind: suture\n")
+    cases = discover_cases(tmp_path / "ds")
+    assert {c.case_id: c.kind for c in cases} == {"c00": "cryo", "c01": "cryo", "pad": "suture"}
+    t = build_tasks(cases, ["validate", "suture"], ["thesis"], [{}], 0, tasks.registry())
+    assert sorted((x.case_id, x.stage) for x in t) == [("c00", "validate"), ("c01", "validate"), ("pad", "suture")]
+
+
+@pytest.mark.skipif(not (SUTURE_PADS / "index.json").exists(), reason="suture pads not generated")
+def test_suture_stage_against_the_synthetic_truth():
+    pad = json.loads((SUTURE_PADS / "index.json").read_text())["pads"][0]
+    payload = {"key": "s" * 64, "stage": "suture", "case_id": pad["name"], "case_dir": str(SUTURE_PADS / pad["name"]),
+               "planner": None, "params": {}, "seed": 0, "run": tasks.registry()["suture"].run, "timeout_s": 120}
+    out = run_task(payload)
+    m = out["record"]["metrics"]
+    assert out["record"]["status"] == "ok", out["record"]["error"]
+    assert m["stitches"] == m["truth_stitches"] == pad["stitches"] and m["count_match"] is True
+    # every planned stitch point lies nearer its true point than half the 5 mm stitch spacing
+    assert m["max_mm"] < 2.5 and m["rms_mm"] <= m["max_mm"]
+    assert set(out["artifacts"]) == {"suture_plan.json", "overlay.png", "report.md"}
+    assert out["record"]["figure"] == "overlay.png"
