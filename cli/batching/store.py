@@ -229,5 +229,13 @@ class Store:
         shutil.rmtree(self.artifacts_dir / key, ignore_errors=True)
 
 
-if __name__ == "__main__":
+def main() -> int:
+    """``python -m cli.batching.store`` (and docs/update_schemas.py): regenerate the batch schemas."""
     write_schemas()
+    for name in schemas():
+        print(f"wrote docs/schemas/{name}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
