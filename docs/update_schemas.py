@@ -32,6 +32,7 @@ OTHER_WRITERS = (
     "execute.report",  # execution.json
     "execute.teleop_report",  # teleoperation and suture execution summaries
     "execute.verify.report",  # spin verification report
+    "cli.batching.store",  # batch task records and markers
 )
 
 
