@@ -301,8 +301,18 @@ class Segments:
         return int(np.sum(self.n_steps * self.stages))
 
 
+#: RKL2 schedule defaults. Measured on the benchmark's two-probe phantom check (benchmarks/bench_bioheat.py),
+#: against forward Euler at 1 mm: steps capped at 20 s (growth 0.1) keep isotherm volumes within 0.02 %
+#: (Dice 0.9999), 60 s (growth 0.2) within 0.07 % (Dice 0.9993) with 1.6x fewer evaluations; at 0.5 mm
+#: the check took 74.0 s with 20 s, 52.8 s with 40 s and 45.1 s with 60 s steps, tumour fraction
+#: 93.5 / 93.46 / 93.44 %. 40 s brings the 0.5 mm check under a minute at an accuracy between the two.
+RECORD_EVERY_S = 40.0
+DT_MAX_S = 40.0
+DT_GROWTH = 0.15
+
+
 def make_schedule(phases: Sequence[tuple[float, bool]], dt_stable: float, scheme: str = "rkl2", *,
-                  record_every_s: float = 30.0, dt_max_s: float = 20.0, growth: float = 0.1,
+                  record_every_s: float = RECORD_EVERY_S, dt_max_s: float = DT_MAX_S, growth: float = DT_GROWTH,
                   refinements: int = 5) -> Segments:
     """Time steps for ``(duration_s, hold_active)`` phases.
 
