@@ -280,6 +280,8 @@ def run_batch(tasks: list[Task], store: Store, *, workers: int | None = None, sc
 
         def submit(ready: list[Task]) -> None:
             queue.extend(ready)
+            # longest expected first (LPT): a large case started last would set the makespan alone
+            queue.sort(key=lambda t: -t.cost_hint)
             n = free_slots()
             while queue and n > 0:
                 t = queue.pop(0)

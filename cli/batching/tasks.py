@@ -190,6 +190,8 @@ class Task:
     code_version: str = ""
     run: str = ""
     code_packages: tuple[str, ...] = ()
+    cost_hint: float = field(default=0.0, compare=False)
+    """Relative expected run time (largest first keeps the last task from setting the makespan)."""
 
     @property
     def label(self) -> str:
@@ -415,6 +417,25 @@ def resolve_stages(requested: list[str], stages: Mapping[str, StageAdapter]) -> 
     return order
 
 
+@functools.lru_cache(maxsize=4096)
+def case_cost_hint(case_dir: str) -> float:
+    """Expected relative cost of a case's tasks: the target's bounding-box volume in mL (planning,
+    verification and bioheat time all grow with it); 0 when it cannot be read cheaply."""
+    import numpy as np
+    import yaml
+
+    try:
+        data = yaml.safe_load((Path(case_dir) / "case.yaml").read_text())
+        mesh = data["target"]["mesh"]
+        import trimesh
+
+        scale = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}[mesh.get("unit", "mm")]
+        ext = trimesh.load(str(Path(case_dir) / mesh["path"]), force="mesh").extents * scale
+        return float(np.prod(ext) * 1e6)
+    except Exception:  # noqa: BLE001 - a hint only; a bad case fails in its own task with its own message
+        return 0.0
+
+
 def build_tasks(cases: list[CaseRef], stages: list[str], planners: list[str], param_sets: list[dict[str, Any]],
                 seed: int = 0, adapters: Mapping[str, StageAdapter] | None = None) -> list[Task]:
     """Every task of the batch, upstream tasks before the tasks that consume them; no duplicates."""
@@ -439,7 +460,8 @@ def build_tasks(cases: list[CaseRef], stages: list[str], planners: list[str], pa
                     if key not in tasks:
                         tasks[key] = Task(key, s, case.case_id, str(case.case_dir), who, p,
                                           label if (p or upstream) else "default", seed, upstream,
-                                          case.input_hash, versions[s], ad.run, ad.packages)
+                                          case.input_hash, versions[s], ad.run, ad.packages,
+                                          cost_hint=case_cost_hint(str(case.case_dir)))
     return list(tasks.values())
 
 
