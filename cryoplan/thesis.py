@@ -498,22 +498,7 @@ def run_phases(problem: Problem, n: int, axis: np.ndarray, params: dict, progres
     if holes is None:
         history.append({"phase": "assign_holes_failed"})
         return Attempt(ev.centers, -np.ones(ev.n, int), ev, False, history)
-    if ev.uncovered_idx().size > 0:
-        force_field(ev, params, problem, holes, history)
-        rotate_toward_regions(problem, ev, holes, params, history)
-    added = 0
-    while ev.uncovered_idx().size > 0 and added < int(params["max_added"]) and ev.n < problem.max_probes:
-        new = add_iceball(problem, ev, holes, params, history)
-        if new is None:
-            break
-        holes = new
-        added += 1
-        force_field(ev, params, problem, holes, history)
-        rotate_toward_regions(problem, ev, holes, params, history)
-    complete = not ev.uncovered_idx().size > 0
-    if complete and params["prune_redundant"]:
-        holes = prune_redundant(ev, holes)
-    return Attempt(ev.centers.copy(), holes, ev, complete, history)
+    return _complete_coverage(problem, ev, holes, params, history)
 
 
 def refine(problem: Problem, centers: np.ndarray, holes: np.ndarray, params: dict) -> Attempt:
@@ -522,10 +507,16 @@ def refine(problem: Problem, centers: np.ndarray, holes: np.ndarray, params: dic
     axes = np.array([problem.axis_of(c, int(h)) for c, h in zip(centers, holes)])
     ev = Evaluator(problem, centers, axes)
     holes = np.array(holes, int)
-    added = 0
+    return _complete_coverage(problem, ev, holes, params, history)
+
+
+def _complete_coverage(problem: Problem, ev, holes: np.ndarray, params: dict, history: list[dict]) -> Attempt:
+    """Phases 4 (remaining part) and 5: translate and rotate toward what is uncovered, then add
+    iceballs (each followed by the same) until covered, out of additions or out of probes."""
     if ev.uncovered_idx().size > 0:
         force_field(ev, params, problem, holes, history)
         rotate_toward_regions(problem, ev, holes, params, history)
+    added = 0
     while ev.uncovered_idx().size > 0 and added < int(params["max_added"]) and ev.n < problem.max_probes:
         new = add_iceball(problem, ev, holes, params, history)
         if new is None:
