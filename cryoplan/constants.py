@@ -47,3 +47,14 @@ COVERAGE_TOL = 1e-9
 
 SURFACE_INSET_M = 0.1e-3
 """Inward shift of surface samples before inside tests (0.1 mm, far below any voxel size used)."""
+
+
+def raycast_threads() -> int:
+    """Threads for open3d ray-casting queries: ``OMP_NUM_THREADS`` when set (batch workers set it to 1,
+    one core per worker), else 0 (open3d uses every core)."""
+    import os
+
+    try:
+        return max(0, int(os.environ.get("OMP_NUM_THREADS", "0")))
+    except ValueError:
+        return 0

@@ -236,7 +236,8 @@ def surface_distance(mesh: trimesh.Trimesh, pts: np.ndarray) -> np.ndarray:
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
                         o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
-    return scene.compute_distance(o3d.core.Tensor(np.ascontiguousarray(pts, np.float32))).numpy().astype(float)
+    return scene.compute_distance(o3d.core.Tensor(np.ascontiguousarray(pts, np.float32)),
+                                  nthreads=constants.raycast_threads()).numpy().astype(float)
 
 
 def grow_mask(mesh: trimesh.Trimesh, grid: PointGrid, inside: np.ndarray, grow_m: float) -> tuple[np.ndarray, np.ndarray]:

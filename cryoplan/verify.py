@@ -113,12 +113,12 @@ class _Surface:
         """Negative inside."""
         if len(pts) == 0:
             return np.zeros(0)
-        return self.scene.compute_signed_distance(self._t(pts)).numpy().astype(float)
+        return self.scene.compute_signed_distance(self._t(pts), nthreads=constants.raycast_threads()).numpy().astype(float)
 
     def inside(self, pts: np.ndarray) -> np.ndarray:
         if len(pts) == 0:
             return np.zeros(0, bool)
-        return self.scene.compute_occupancy(self._t(pts)).numpy() > 0.5
+        return self.scene.compute_occupancy(self._t(pts), nthreads=constants.raycast_threads()).numpy() > 0.5
 
 
 def _fcl_collides(mesh, p0: np.ndarray, p1: np.ndarray, radius: float) -> bool:
