@@ -6,14 +6,13 @@ Regenerate the published schemas with ``python -m bioheat.report``
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import Field
 
-from cryoplan.formats import Generator, Strict, generator_stamp  # noqa: F401 (re-exported)
+from cryoplan.formats import Generator, Strict, generator_stamp, render_schema, write_schemas  # noqa: F401
 
 REPORT_SCHEMA_VERSION = 1
 VALIDATION_SCHEMA_VERSION = 1
@@ -117,16 +116,11 @@ def schemas() -> dict[str, dict]:
             "bioheat_validation.schema.json": ValidationReport.model_json_schema()}
 
 
-def render(schema: dict) -> str:
-    return json.dumps(schema, indent=2, sort_keys=True) + "\n"
+render = render_schema
 
 
 def main() -> int:
-    SCHEMAS.mkdir(exist_ok=True)
-    for name, schema in schemas().items():
-        (SCHEMAS / name).write_text(render(schema))
-        print(f"wrote docs/schemas/{name}")
-    return 0
+    return write_schemas(schemas(), SCHEMAS)
 
 
 if __name__ == "__main__":

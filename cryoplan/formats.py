@@ -27,3 +27,33 @@ class Generator(Strict):
 
 def generator_stamp() -> Generator:
     return Generator(version=isur_version(), git=git_describe())
+
+
+def round_significant(x, digits: int):
+    """Floats anywhere in nested dicts/lists rounded to ``digits`` significant digits (golden files)."""
+    if isinstance(x, float):
+        return float(f"{x:.{digits}g}")
+    if isinstance(x, dict):
+        return {k: round_significant(v, digits) for k, v in x.items()}
+    if isinstance(x, list):
+        return [round_significant(v, digits) for v in x]
+    return x
+
+
+def render_schema(schema: dict) -> str:
+    """Canonical text of a published JSON Schema (sorted keys, 2-space indent)."""
+    import json
+
+    return json.dumps(schema, indent=2, sort_keys=True) + "\n"
+
+
+def write_schemas(schemas: dict[str, dict], directory) -> int:
+    """Write each ``{file name: schema}`` into ``directory``; the body of every stage's schema writer."""
+    from pathlib import Path
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    for name, schema in schemas.items():
+        (directory / name).write_text(render_schema(schema))
+        print(f"wrote docs/schemas/{name}")
+    return 0

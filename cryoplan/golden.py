@@ -15,6 +15,8 @@ import json
 import sys
 from pathlib import Path
 
+from cryoplan.formats import round_significant
+
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN_DIR = ROOT / "tests" / "cryoplan" / "golden"
 PLAN_CASE = ROOT / "datasets" / "phantoms" / "kidney_box_d30"
@@ -23,13 +25,7 @@ BLANK = "<blank>"
 
 
 def _round(x):
-    if isinstance(x, float):
-        return float(f"{x:.{SIG_DIGITS}g}")
-    if isinstance(x, dict):
-        return {k: _round(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_round(v) for v in x]
-    return x
+    return round_significant(x, SIG_DIGITS)
 
 
 def canonical_plan(plan) -> str:

@@ -13,7 +13,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, Field
 
-from cryoplan.formats import Generator, Strict
+from cryoplan.formats import Generator, Strict, render_schema, write_schemas
 
 SCHEMAS = Path(__file__).resolve().parents[1] / "docs" / "schemas"
 MANIFEST_SCHEMA_VERSION = 1
@@ -103,16 +103,11 @@ def schemas() -> dict[str, dict]:
     return out
 
 
-def render(schema: dict) -> str:
-    return json.dumps(schema, indent=2, sort_keys=True) + "\n"
+render = render_schema
 
 
 def main() -> int:
-    SCHEMAS.mkdir(exist_ok=True)
-    for name, schema in schemas().items():
-        (SCHEMAS / name).write_text(render(schema))
-        print(f"wrote docs/schemas/{name}")
-    return 0
+    return write_schemas(schemas(), SCHEMAS)
 
 
 if __name__ == "__main__":

@@ -7,7 +7,6 @@ schema differs from its models (tests/cryoplan/test_schemas.py for the cryo ones
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -22,7 +21,9 @@ def schemas() -> dict[str, dict]:
 
 
 def render(schema: dict) -> str:
-    return json.dumps(schema, indent=2, sort_keys=True) + "\n"
+    from cryoplan.formats import render_schema
+
+    return render_schema(schema)
 
 
 OTHER_WRITERS = (
@@ -39,10 +40,9 @@ OTHER_WRITERS = (
 def main() -> int:
     import importlib
 
-    SCHEMAS.mkdir(exist_ok=True)
-    for name, schema in schemas().items():
-        (SCHEMAS / name).write_text(render(schema))
-        print(f"wrote docs/schemas/{name}")
+    from cryoplan.formats import write_schemas
+
+    write_schemas(schemas(), SCHEMAS)
     for module in OTHER_WRITERS:
         rc = importlib.import_module(module).main()
         if rc:

@@ -13,18 +13,14 @@ import sys
 import tempfile
 from pathlib import Path
 
+from cryoplan.formats import round_significant
+
 GOLDEN = Path(__file__).resolve().parents[1] / "tests" / "execute" / "golden" / "thesis_admittance.json"
 SIG_DIGITS = 6
 
 
 def _round(x):
-    if isinstance(x, float):
-        return float(f"{x:.{SIG_DIGITS}g}")
-    if isinstance(x, dict):
-        return {k: _round(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_round(v) for v in x]
-    return x
+    return round_significant(x, SIG_DIGITS)
 
 
 def canonical(execution: dict) -> str:
