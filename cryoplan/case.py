@@ -282,13 +282,18 @@ def case_from_dict(data: dict, case_file: Path) -> CryoCase:
     return case
 
 
-def read_yaml(path: Path, error=CaseError) -> dict:
+def read_text(path: Path, error=CaseError, missing: str = "file not found") -> str:
+    """A text file's contents; a missing or unreadable file is one ``error`` line naming it."""
     try:
-        text = path.read_text()
+        return Path(path).read_text()
     except FileNotFoundError:
-        raise error(f"{path}: file not found") from None
+        raise error(f"{path}: {missing}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise error(f"{path}: cannot read: {exc}") from None
+
+
+def read_yaml(path: Path, error=CaseError) -> dict:
+    text = read_text(path, error)
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:

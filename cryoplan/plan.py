@@ -16,7 +16,7 @@ import numpy as np
 from pydantic import Field, ValidationError, model_validator
 
 from cryoplan import constants
-from cryoplan.case import _format_validation_error
+from cryoplan.case import _format_validation_error, read_text
 from cryoplan.formats import Generator, Strict
 from cryoplan.errors import PlanError
 
@@ -120,12 +120,7 @@ class CryoPlan(Strict):
 
 def load_plan(path: str | Path) -> CryoPlan:
     p = Path(path)
-    try:
-        text = p.read_text()
-    except FileNotFoundError:
-        raise PlanError(f"{p}: plan file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise PlanError(f"{p}: cannot read: {exc}") from None
+    text = read_text(p, PlanError, missing="plan file not found")
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:

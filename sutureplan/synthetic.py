@@ -144,6 +144,8 @@ class WoundGeometry:
         return np.concatenate([left, right[::-1]], axis=0)
 
 
+# The curve helpers below repeat sutureplan/wound.py's on purpose: the ground truth is computed from
+# the rendered geometry without the planner's code, so a bug there cannot hide in both.
 def _arclength(p: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
 
