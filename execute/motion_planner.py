@@ -30,6 +30,7 @@ class Obstacle:
     geometry: object  # fcl geometry
     transform: object  # fcl.Transform
     enabled: bool = True
+    aabb_m: tuple[np.ndarray, np.ndarray] | None = None  # axis-aligned box holding the geometry, for culling
 
     def __post_init__(self):
         import fcl
@@ -44,14 +45,16 @@ def mesh_obstacle(name: str, kind: str, vertices_m: np.ndarray, faces: np.ndarra
     bvh.beginModel(len(vertices_m), len(faces))
     bvh.addSubModel(np.asarray(vertices_m, float), np.asarray(faces, np.int32))
     bvh.endModel()
-    return Obstacle(name, kind, bvh, fcl.Transform())
+    v = np.asarray(vertices_m, float)
+    return Obstacle(name, kind, bvh, fcl.Transform(), aabb_m=(v.min(axis=0), v.max(axis=0)))
 
 
 def box_obstacle(name: str, kind: str, center_m, half_extents_m) -> Obstacle:
     import fcl
 
     h = np.asarray(half_extents_m, float)
-    return Obstacle(name, kind, fcl.Box(*(2 * h)), fcl.Transform(np.asarray(center_m, float)))
+    c = np.asarray(center_m, float)
+    return Obstacle(name, kind, fcl.Box(*(2 * h)), fcl.Transform(c), aabb_m=(c - h, c + h))
 
 
 def capsule_obstacle(name: str, kind: str, a_m, b_m, radius_m) -> Obstacle:
@@ -59,15 +62,60 @@ def capsule_obstacle(name: str, kind: str, a_m, b_m, radius_m) -> Obstacle:
 
     a, b = np.asarray(a_m, float), np.asarray(b_m, float)
     L = float(np.linalg.norm(b - a))
-    return Obstacle(name, kind, fcl.Capsule(radius_m, L), fcl.Transform(rot_z_to(b - a), (a + b) / 2))
+    box = (np.minimum(a, b) - radius_m, np.maximum(a, b) + radius_m)
+    return Obstacle(name, kind, fcl.Capsule(radius_m, L), fcl.Transform(rot_z_to(b - a), (a + b) / 2), aabb_m=box)
+
+
+def shaft_spheres(tip_m, u, length_m: float, radius_m: float = TOOL_RADIUS_M, n: int = 8):
+    """``n`` spheres (centres (n, 3), radii (n,)) whose union holds the capsule of the shaft
+    from ``tip_m`` back along ``-u`` (end caps included)."""
+    half = 0.5 * length_m / n
+    s = (np.arange(n) + 0.5) * (length_m / n)
+    return np.asarray(tip_m, float) - s[:, None] * np.asarray(u, float), np.full(n, half + radius_m)
+
+
+def tool_spheres(tip_m, u, needle_length_m: float, holding_needle: bool = True):
+    """Spheres (centres (k, 3), radii (k,)) whose union holds the tool: the needle shaft and
+    the holder cylinder (two spheres). For lower bounds on the tool's distance to an
+    obstacle's box (culling before the exact fcl query)."""
+    tip, u = np.asarray(tip_m, float), np.asarray(u, float)
+    L = needle_length_m
+    centres, radii = [], []
+    if holding_needle:
+        c, r = shaft_spheres(tip, u, L)
+        centres.append(c)
+        radii.append(r)
+    hq = 0.25 * HOLDER_LENGTH_M
+    s = L + np.array([hq, 3 * hq])
+    centres.append(tip - s[:, None] * u)
+    radii.append(np.full(2, math.hypot(hq, HOLDER_RADIUS_M)))
+    return np.concatenate(centres), np.concatenate(radii)
+
+
+def box_lower_bounds(centres, radii, boxes_lo, boxes_hi) -> np.ndarray:
+    """Lower bounds (n,) on what ``fcl.distance`` returns between a union of spheres and an
+    object inside each of n boxes. fcl returns -1 for objects in contact, which only a bound
+    of zero or less admits, so bounds <= 0 are given as -1."""
+    c = centres[:, None, :]
+    gap = np.maximum(np.maximum(boxes_lo[None] - c, c - boxes_hi[None]), 0.0)
+    lb = (np.sqrt((gap * gap).sum(axis=2)) - radii[:, None]).min(axis=0)
+    return np.where(lb > 0.0, lb, -1.0)
 
 
 def rot_z_to(u) -> np.ndarray:
-    """A rotation matrix whose z axis is ``u``."""
-    z = np.asarray(u, float) / np.linalg.norm(u)
-    x = np.cross([0.0, 1.0, 0.0], z) if abs(z[1]) < 0.9 else np.cross([1.0, 0.0, 0.0], z)
-    x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(z, x), z])
+    """A rotation matrix whose z axis is ``u`` (x = e_y x z, or e_x x z near the y axis).
+    Scalar arithmetic: called for every state the planner checks (np.cross costs more)."""
+    ux, uy, uz = (float(v) for v in u)
+    n = math.sqrt(ux * ux + uy * uy + uz * uz)
+    zx, zy, zz = ux / n, uy / n, uz / n
+    if abs(zy) < 0.9:
+        xx, xy, xz = zz, 0.0, -zx  # (0, 1, 0) x z
+    else:
+        xx, xy, xz = 0.0, -zz, zy  # (1, 0, 0) x z
+    m = math.sqrt(xx * xx + xy * xy + xz * xz)
+    xx, xy, xz = xx / m, xy / m, xz / m
+    yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx  # z x x
+    return np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])
 
 
 @dataclass
@@ -103,21 +151,41 @@ class MotionPlanner:
         needle = fcl.CollisionObject(fcl.Capsule(TOOL_RADIUS_M, L), fcl.Transform(R, tip - 0.5 * L * u))
         return needle, holder
 
-    def clearance(self, tip, u) -> tuple[str | None, float]:
-        """Smallest (distance - required minimum) over enabled obstacles, and its obstacle."""
+    def clearance(self, tip, u, stop_below: float = -math.inf) -> tuple[str | None, float]:
+        """Smallest (distance - required minimum) over enabled obstacles, and its obstacle.
+
+        Obstacles are visited nearest first by a lower bound (tool spheres against the
+        obstacle's box); one whose bound cannot beat the smallest margin found so far is not
+        queried, so the answer equals that of querying every obstacle with fcl. With
+        ``stop_below``, the search ends at the first margin below it (a validity check only
+        needs to know that one obstacle is too close)."""
         import fcl
 
-        tool = self._tool(np.asarray(tip, float), u)
+        tip = np.asarray(tip, float)
+        obs = [o for o in self.obstacles if o.enabled]
+        req_d = np.array([self.min_distance_m.get(o.kind, 0.0) for o in obs])
+        lb = np.full(len(obs), -math.inf)
+        boxed = [i for i, o in enumerate(obs) if o.aabb_m is not None]
+        if boxed:
+            c, r = tool_spheres(tip, np.asarray(u, float) / np.linalg.norm(u), self.needle_length_m, self.holding_needle)
+            lo = np.array([obs[i].aabb_m[0] for i in boxed])
+            hi = np.array([obs[i].aabb_m[1] for i in boxed])
+            lb[boxed] = box_lower_bounds(c, r, lo, hi)
+        bound = lb - req_d
+        tool = self._tool(tip, u)
         worst, name = math.inf, None
         req = fcl.DistanceRequest()
-        for o in self.obstacles:
-            if not o.enabled:
-                continue
+        for i in np.argsort(bound, kind="stable").tolist():
+            if bound[i] >= worst:
+                break  # every obstacle left is at least this far
+            o = obs[i]
             for part in tool:
                 d = fcl.distance(part, o.obj, req, fcl.DistanceResult())
-                margin = d - self.min_distance_m.get(o.kind, 0.0)
+                margin = d - req_d[i]
                 if margin < worst:
-                    worst, name = margin, o.name
+                    worst, name = float(margin), o.name
+            if worst < stop_below:
+                break
         return name, worst
 
     def valid(self, tip, u) -> bool:
@@ -130,7 +198,7 @@ class MotionPlanner:
             w = tip - self.needle_length_m * np.asarray(u, float)
             if np.any(w < self.reach[0]) or np.any(w > self.reach[1]):
                 return False
-        return self.clearance(tip, u)[1] >= 0.0
+        return self.clearance(tip, u, stop_below=0.0)[1] >= 0.0
 
     def plan(self, start_m, start_dir, goal_m, goal_dir, time_limit_s: float = 2.0, n_waypoints: int = 30):
         """RRT-Connect from start to goal pose; (points (n, 3), needle directions (n, 3)) or None."""

@@ -37,6 +37,7 @@ class World:
     home_m: np.ndarray
     needle_change_m: np.ndarray
     robot_from_patient: np.ndarray
+    _forbidden_boxes: tuple | None = None  # (lo (n, 3), hi (n, 3), clearance (n,)) of the forbidden structures
 
     def configure_for_state(self, state: str) -> None:
         """The supervisor's run-time reconfiguration of the planner (thesis sec. 4.3.2): wide
@@ -60,21 +61,33 @@ class World:
 
     def distance_fn(self, tip_m, back_m):
         """(name, distance_m, clearance_m) of the forbidden structure nearest the needle shaft
-        (nearest relative to its clearance)."""
+        (nearest relative to its clearance). Structures are queried nearest first by a lower
+        bound (spheres along the shaft against each structure's box) and skipped once the bound
+        cannot beat the best found, which gives the same answer as querying all of them."""
         import fcl
+
+        from execute.motion_planner import TOOL_RADIUS_M, box_lower_bounds, rot_z_to, shaft_spheres
 
         L = float(np.linalg.norm(tip_m - back_m))
         u = (tip_m - back_m) / L
-        from execute.motion_planner import TOOL_RADIUS_M, rot_z_to
-
+        if self._forbidden_boxes is None:
+            self._forbidden_boxes = (np.array([o.aabb_m[0] for o in self.forbidden]).reshape(-1, 3),
+                                     np.array([o.aabb_m[1] for o in self.forbidden]).reshape(-1, 3),
+                                     np.array([self.clearance_m.get(o.name, 0.0) for o in self.forbidden]))
+        lo, hi, clear = self._forbidden_boxes
+        c, r = shaft_spheres(tip_m, u, L)
+        bound = box_lower_bounds(c, r, lo, hi) - clear
         shaft = fcl.CollisionObject(fcl.Capsule(TOOL_RADIUS_M, L), fcl.Transform(rot_z_to(u), 0.5 * (tip_m + back_m)))
         best = (None, np.inf, 0.0)
         req = fcl.DistanceRequest()
-        for o in self.forbidden:
+        for i in np.argsort(bound, kind="stable").tolist():
+            if bound[i] >= best[1] - best[2]:
+                break
+            o = self.forbidden[i]
             d = fcl.distance(shaft, o.obj, req, fcl.DistanceResult())
-            c = self.clearance_m.get(o.name, 0.0)
-            if d - c < best[1] - best[2]:
-                best = (o.name, float(d), c)
+            c_i = float(clear[i])
+            if d - c_i < best[1] - best[2]:
+                best = (o.name, float(d), c_i)
         return best
 
 

@@ -4,6 +4,7 @@ rotations, planner validity, the integer sub-step rule."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -115,3 +116,65 @@ def test_planner_avoids_obstacles_and_obeys_runtime_flags():
     assert mp.valid(np.array([0.0, 0.0, 0.3]), down)
     mp.set_min_distance("skin", 0.1)
     assert not mp.valid(goal, down)  # 5 cm above the body is now too close
+
+
+PHANTOM = Path(__file__).resolve().parents[2] / "datasets" / "phantoms" / "kidney_box_t1"
+PHANTOM_PLAN = Path(__file__).resolve().parents[1] / "data" / "phantom_plans" / "kidney_box_t1_good.json"
+needs_phantom_world = pytest.mark.skipif(not (PHANTOM / "case.yaml").exists(), reason="kidney_box_t1 phantom not generated")
+
+
+def _phantom_world():
+    from cryoplan.anatomy import load_anatomy
+    from cryoplan.case import load_case
+    from cryoplan.plan import load_plan
+    from execute.world import build_world
+
+    case = load_case(PHANTOM)
+    return build_world(case, load_anatomy(case), load_plan(PHANTOM_PLAN))
+
+
+def _brute_clearance(mp, tip, u):
+    """Every enabled obstacle queried with fcl, in list order (what the culled search must equal)."""
+    import fcl
+
+    worst, name = np.inf, None
+    for o in mp.obstacles:
+        if o.enabled:
+            for part in mp._tool(tip, u):
+                m = fcl.distance(part, o.obj, fcl.DistanceRequest(), fcl.DistanceResult()) - mp.min_distance_m.get(o.kind, 0.0)
+                if m < worst:
+                    worst, name = m, o.name
+    return name, worst
+
+
+@needs_phantom_world
+def test_culled_clearance_and_monitor_equal_querying_every_obstacle():
+    """The box-bound culling in the planner's clearance and the proximity monitor changes no
+    answer: random tool poses around the kidney-box phantom (many touching the anatomy, some
+    with the holder only), against fcl queried on every obstacle."""
+    import fcl
+
+    from execute.motion_planner import TOOL_RADIUS_M, rot_z_to
+
+    world = _phantom_world()
+    mp = world.planner
+    rng = np.random.default_rng(3)
+    e0 = world.sites[0].entry_true_m
+    for k in range(150):
+        tip = e0 + rng.normal(0.0, 0.06, 3)
+        u = rng.normal(size=3)
+        u /= np.linalg.norm(u)
+        mp.holding_needle = k % 5 != 0
+        assert mp.clearance(tip, u) == _brute_clearance(mp, tip, u)
+        if np.all(tip >= mp.bounds_m[0]) and np.all(tip <= mp.bounds_m[1]) and mp.reach is None:
+            assert mp.valid(tip, u) == (_brute_clearance(mp, tip, u)[1] >= 0.0)
+        back = tip - 0.17 * u
+        L = float(np.linalg.norm(tip - back))
+        shaft = fcl.CollisionObject(fcl.Capsule(TOOL_RADIUS_M, L), fcl.Transform(rot_z_to((tip - back) / L), 0.5 * (tip + back)))
+        best = (None, np.inf, 0.0)
+        for o in world.forbidden:
+            d = fcl.distance(shaft, o.obj, fcl.DistanceRequest(), fcl.DistanceResult())
+            c = world.clearance_m.get(o.name, 0.0)
+            if d - c < best[1] - best[2]:
+                best = (o.name, float(d), c)
+        assert world.distance_fn(tip, back) == best
