@@ -22,7 +22,7 @@ from typing import Callable
 import numpy as np
 
 from execute import tissue as tis
-from execute.admittance import AdmittanceParams, AdmittanceState, admittance_step
+from execute.admittance import AdmittanceParams, AdmittanceState, admittance_step, step3
 from execute.constants import CONTROL_DT_S
 from execute.mcaplog import LOG_LEVEL_ERROR, LOG_LEVEL_INFO, McapLog, stamp
 from execute.registration import NeedleTask
@@ -237,6 +237,13 @@ class AdmittanceLoop:
 
         self._mj_step, self._model, self._data, self._substeps = mujoco.mj_step, self.physics.model, self.physics.data, self.physics.substeps
         self._tip = self.physics.data.site("tip")
+        # views into MuJoCo's data and constants, looked up once for the hot path
+        self._tip_xpos = self._tip.xpos
+        self._ft_xpos = self.physics.data.site("ft_sensor").xpos
+        self._ctrl = self.physics.data.ctrl
+        self._apply_tip_force = self.physics.force_at_site_fn("needle", "tip")
+        pa = self.params
+        self._adm_consts = (pa.inertia_kg, pa.damping_n_s_per_m, pa.stiffness_c_n_per_m, self.dt, 0.5 * self.dt * self.dt)
         self._noise = self.rng.normal(0.0, self.sensor_noise_n, (4096, 3)).tolist()
         self.f_tissue = [0.0, 0.0, 0.0]
         self.x_d = self.home_m.copy()
@@ -255,7 +262,7 @@ class AdmittanceLoop:
             self._last_yaw, self._last_pitch, self._last_u = yaw, pitch, u
         yaw, pitch = self._last_yaw, self._last_pitch
         L = NEEDLE_LENGTH_M
-        ctrl = self.physics.data.ctrl
+        ctrl = self._ctrl
         ctrl[:5] = (tip[0] - L * u[0], tip[1] - L * u[1], tip[2] - L * u[2], yaw, pitch)
         if init:
             d = self.physics.data
@@ -269,6 +276,16 @@ class AdmittanceLoop:
 
     def _current(self) -> NeedleSite:
         return self.needles[min(self.needle_i, len(self.needles) - 1)]
+
+    @property
+    def needle_i(self) -> int:
+        """Index of the needle being placed (== len(needles) once every one is placed)."""
+        return self._needle_i
+
+    @needle_i.setter
+    def needle_i(self, i: int) -> None:
+        self._needle_i = i
+        self._site = self.needles[min(i, len(self.needles) - 1)]
 
     def _log_state(self, event, source, target, level=LOG_LEVEL_INFO, why=""):
         t_ns = self.physics.time_ns
@@ -298,12 +315,14 @@ class AdmittanceLoop:
         quats = np.array([quat_from_dir(u) for u in dirs])
         self.traj = from_waypoints(waypoints, self.dt, lim, quats, rot_speed_rad_per_s=WRIST_SPEED_RAD_PER_S)
         self.traj_dirs = dirs_from_quats(self.traj.quat_wxyz)
+        self._traj_n = self.traj.n
         self.ti = 0
         self.moving = True
 
     def _hold(self):
         self.traj = hold(self.x_d, quat_from_dir(self.u_d), 0.0, self.dt)
         self.traj_dirs = np.tile(self.u_d, (self.traj.n, 1))
+        self._traj_n = self.traj.n
         self.ti = 0
         self.moving = False
 
@@ -406,16 +425,19 @@ class AdmittanceLoop:
         state = self.sup._state
         # trajectory generator
         traj = self.traj
-        i = min(self.ti, traj.n - 1)
+        n_traj = self._traj_n
+        ti = self.ti
+        i = ti if ti < n_traj else n_traj - 1
         x_d, u = traj.pos_m[i], self.traj_dirs[i]
-        self.ti += 1
+        self.ti = ti + 1
         self.x_d, self.u_d = x_d, u
         ux, uy, uz = u.tolist()
         # sensor: tissue + needle weight (tared before the mount) + noise; dropout scenario
         sc = self.scenario
-        site = self._current()
-        depth = self._prev_depth if (self.mounted and self._prev_depth is not None) else -1.0
-        dropped = sc.dropout_at_depth_m is not None and self.mounted and depth >= sc.dropout_at_depth_m
+        site = self._site
+        mounted = self.mounted
+        depth = self._prev_depth if (mounted and self._prev_depth is not None) else -1.0
+        dropped = sc.dropout_at_depth_m is not None and mounted and depth >= sc.dropout_at_depth_m
         if not dropped:
             nz = self._noise[self.k % len(self._noise)]
             ft = self.f_tissue
@@ -425,10 +447,15 @@ class AdmittanceLoop:
         elif t - self.last_sensor_t > self.mon.dropout_timeout_s and state not in ("exception", "done", "aborted"):
             self.send("sensor_dropout", f"no F/T sample for {1e3 * (t - self.last_sensor_t):.0f} ms")
         # admittance: F_ext is the force the environment applies to the tool, as sensed
-        kv = self._kv_now()
+        kv = self.kv_to if (self.kv_ramp <= 0 or t >= self.kv_t0 + self.kv_ramp) else self._kv_now()
         frozen = state in _HALTED or dropped
         f_model = (0.0, 0.0, 0.0) if dropped else self.f_sensor
-        self.adm, self.tank, info = admittance_step(self.adm, self.tank, self.params, self.tank_params, f_model, (kv, kv, kv), dt)
+        adm = self.adm
+        if self.tank_params.enabled:  # admittance_step's three-axis case, called directly
+            lam, dmp, kc, h, hh = self._adm_consts
+            self.adm, self.tank, info = step3(adm.e_m, adm.v_m_per_s, f_model, (kv, kv, kv), lam, dmp, kc, h, hh, self.tank, self.tank_params)
+        else:
+            self.adm, self.tank, info = admittance_step(adm, self.tank, self.params, self.tank_params, f_model, (kv, kv, kv), dt)
         self.supplied_j += info.supplied_j
         e = self.adm.e_m
         xd = x_d.tolist()
@@ -443,22 +470,25 @@ class AdmittanceLoop:
             self._mj_step(self._model, self._data)
         else:
             self.physics.step()
-        tip = self._tip.xpos.tolist()
+        tip = self._tip_xpos.tolist()
         # tissue
         if self.mounted:
             en = site.entry_true_m
             dx, dy, dz = tip[0] - en[0], tip[1] - en[1], tip[2] - en[2]
             depth = dx * ux + dy * uy + dz * uz
             lx, ly, lz = dx - depth * ux, dy - depth * uy, dz - depth * uz
-            if lx * lx + ly * ly + lz * lz > TISSUE_ZONE_M**2 and self.tstate.n_punctured == 0:
+            tstate = self.tstate
+            if lx * lx + ly * ly + lz * lz > TISSUE_ZONE_M**2 and tstate.n_punctured == 0:
                 depth = -1.0  # not on the needle's line: no tissue in front of the tip
             speed = (depth - self._prev_depth) / dt if self._prev_depth is not None else 0.0
             self._prev_depth = depth
-            n_before = self.tstate.n_punctured
-            fa, self.tstate = tis.axial_force(site.stack, self.tstate, depth, speed)
-            if self.tstate.n_punctured != n_before:
-                self.punctures.append({"t_s": round(t, 4), "needle": site.task.index, "layer": site.stack.layers[n_before].name, "depth_m": round(depth, 5)})
-            kl = tis.lateral_stiffness(site.stack, self.tstate, depth) if self.tstate.n_punctured else 0.0
+            n_before = tstate.n_punctured
+            stack = site.stack
+            fa, tstate = tis.axial_force(stack, tstate, depth, speed)
+            self.tstate = tstate
+            if tstate.n_punctured != n_before:
+                self.punctures.append({"t_s": round(t, 4), "needle": site.task.index, "layer": stack.layers[n_before].name, "depth_m": round(depth, 5)})
+            kl = tis.lateral_stiffness(stack, tstate, depth) if tstate.n_punctured else 0.0
             fl = (-kl * lx, -kl * ly, -kl * lz)
             if sc.force_spike_n and self.spike_until < 0 and state == "penetrate" and depth >= sc.force_spike_at_depth_m:
                 self.spike_until = t + sc.force_spike_s
@@ -466,7 +496,7 @@ class AdmittanceLoop:
                 fa -= sc.force_spike_n
             ft = [fa * ux + fl[0], fa * uy + fl[1], fa * uz + fl[2]]
             self.f_tissue = ft
-            self.physics.apply_force_at_site("needle", "tip", ft)
+            self._apply_tip_force(ft)
             # monitors: force, bending (US sees the tip), tumour miss at the end of penetrate
             if state == "penetrate":
                 fs = self.f_sensor
@@ -494,7 +524,7 @@ class AdmittanceLoop:
         if e_track > self.phase_err.get(st, 0.0):
             self.phase_err[st] = e_track
         # end of move
-        if self.moving and self.ti >= traj.n:
+        if self.moving and self.ti >= n_traj:
             self.moving = False
             if st == "penetrate" and not self._track_in_tumor(tip):
                 self.send("tumor_miss", "planned depth reached and the needle track does not cross the tumour")
@@ -548,9 +578,9 @@ class AdmittanceLoop:
 
     def _sensor_torque(self) -> list[float]:
         """Moment at the F/T sensor of the tissue force acting at the tip (N m, robot frame)."""
-        r = self._tip.xpos - self._data.site("ft_sensor").xpos
+        r = (self._tip_xpos - self._ft_xpos).tolist()
         f = self.f_tissue
-        return [float(r[1] * f[2] - r[2] * f[1]), float(r[2] * f[0] - r[0] * f[2]), float(r[0] * f[1] - r[1] * f[0])]
+        return [r[1] * f[2] - r[2] * f[1], r[2] * f[0] - r[0] * f[2], r[0] * f[1] - r[1] * f[0]]
 
     def _kinematics_status(self, dist: float) -> str:
         """What the thesis's robot visualizer overlays: the macro unit near the end of its travel

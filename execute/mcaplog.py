@@ -22,11 +22,13 @@ Foxglove schemas (``FOXGLOVE_SCHEMAS``) are the subset of the published
 from __future__ import annotations
 
 import json
-import struct
 import logging
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
+
+import orjson
 
 log = logging.getLogger(__name__)
 
@@ -167,6 +169,16 @@ def _json_default(obj: Any):
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
+# orjson: compact output, numpy arrays and scalars natively, non-finite floats as null
+# (valid JSON, unlike json.dumps's NaN/Infinity)
+_ORJSON_OPTS = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
+
+
+def encode(message: dict) -> bytes:
+    """A message as compact JSON bytes, as written to the log."""
+    return orjson.dumps(message, default=_json_default, option=_ORJSON_OPTS)
+
+
 @dataclass
 class McapLog:
     """An open MCAP file being written. Use :meth:`open`; not thread-safe."""
@@ -212,7 +224,7 @@ class McapLog:
     def write(self, topic: str, t_ns: int, message: dict) -> None:
         """Append one message on a registered topic at sim time ``t_ns`` (int ns)."""
         t_ns = int(t_ns)
-        data = json.dumps(message, separators=(",", ":"), default=_json_default).encode()
+        data = encode(message)
         self._writer.add_message(
             channel_id=self._channels[topic], log_time=t_ns, publish_time=t_ns, data=data, sequence=self._seq
         )

@@ -53,8 +53,9 @@ class Physics:
         if self.substeps == 1:
             _mj_step(self.model, self.data)
             return
-        for _ in range(self.substeps):
-            _mj_step(self.model, self.data)
+        import mujoco
+
+        mujoco.mj_step(self.model, self.data, nstep=self.substeps)
 
     def forward(self) -> None:
         import mujoco
@@ -86,12 +87,22 @@ class Physics:
     def apply_force_at_site(self, body: str, site: str, force_n: np.ndarray) -> None:
         """Set the external force on ``body`` acting at ``site``'s position (replaces the last one)."""
         key = (body, site)
-        views = self._views.get(key)
-        if views is None:
-            views = self._views[key] = (self.data.body(body), self.data.site(site))
-        b, st = views
-        sp, bp = st.xpos.tolist(), b.xipos.tolist()
-        p = (sp[0] - bp[0], sp[1] - bp[1], sp[2] - bp[2])
-        f = force_n.tolist() if hasattr(force_n, "tolist") else force_n
-        # xfrc_applied acts at the body's centre of mass: add the moment of the offset.
-        b.xfrc_applied[:] = (f[0], f[1], f[2], p[1] * f[2] - p[2] * f[1], p[2] * f[0] - p[0] * f[2], p[0] * f[1] - p[1] * f[0])
+        fn = self._views.get(key)
+        if fn is None:
+            fn = self._views[key] = self.force_at_site_fn(body, site)
+        fn(force_n)
+
+    def force_at_site_fn(self, body: str, site: str):
+        """``apply(force_n)``: :meth:`apply_force_at_site` bound to one body and site, for a
+        control loop (the arrays are views into MuJoCo's data, looked up once)."""
+        b, st = self.data.body(body), self.data.site(site)
+        xfrc, site_xpos, body_xipos = b.xfrc_applied, st.xpos, b.xipos
+
+        def apply(force_n) -> None:
+            sp, bp = site_xpos.tolist(), body_xipos.tolist()
+            p = (sp[0] - bp[0], sp[1] - bp[1], sp[2] - bp[2])
+            f = force_n.tolist() if hasattr(force_n, "tolist") else force_n
+            # xfrc_applied acts at the body's centre of mass: add the moment of the offset.
+            xfrc[:] = (f[0], f[1], f[2], p[1] * f[2] - p[2] * f[1], p[2] * f[0] - p[0] * f[2], p[0] * f[1] - p[1] * f[0])
+
+        return apply

@@ -81,13 +81,15 @@ def tank_step(state: TankState, params: TankParams, dissipated_j: float, paid_j:
     ``dissipated_j``: energy dissipated by the controlled system in the step (>= 0);
     ``paid_j``: energy delivered by the tank to the system through ``w`` (may be negative).
     """
-    energy = state.energy_j + state.sigma * dissipated_j - paid_j
+    sd = state.sigma * dissipated_j
+    energy = state.energy_j + sd - paid_j
+    # positional construction and sigma (2.7) inline: this runs at every control period
     return TankState(
-        energy_j=energy,
-        sigma=tank_sigma(energy, params),
-        stored_dissipation_j=state.stored_dissipation_j + state.sigma * dissipated_j,
-        dissipated_j=state.dissipated_j + dissipated_j,
-        paid_j=state.paid_j + paid_j,
+        energy,
+        1 if energy <= params.upper_j else 0,
+        state.stored_dissipation_j + sd,
+        state.dissipated_j + dissipated_j,
+        state.paid_j + paid_j,
     )
 
 

@@ -72,6 +72,12 @@ class TissueStack:
     def tops_m(self) -> tuple[float, ...]:
         return tuple(float(v) for v in np.concatenate([[0.0], np.cumsum([lay.thickness_m for lay in self.layers])])[:-1])
 
+    @functools.cached_property
+    def shaft_terms(self) -> tuple[tuple[float, float, float, float], ...]:
+        """Per layer (top, bottom, friction N/m, viscous N s/m^2): what the friction sum reads
+        at every control period."""
+        return tuple((top, top + lay.thickness_m, lay.friction_n_per_m, lay.viscous_n_s_per_m2) for top, lay in zip(self.tops_m, self.layers))
+
     def layer_at(self, depth_m: float) -> int:
         """Index of the layer whose (undeformed) extent contains ``depth_m``; -1 outside."""
         if depth_m < 0:
@@ -90,13 +96,12 @@ def axial_force(stack: TissueStack, state: TissueState, depth_m: float, speed_m_
     f = 0.0
     n = state.n_punctured
     # Shaft friction: every ruptured layer contributes over the shaft length inside it.
-    for i in range(n):
-        lay = stack.layers[i]
-        top = tops[i]
-        bottom = top + lay.thickness_m
-        inside = max(min(depth_m, bottom) - top, 0.0)
-        if inside > 0:
-            f -= math.copysign(1.0, speed_m_per_s) * (speed_m_per_s != 0) * lay.friction_n_per_m * inside + lay.viscous_n_s_per_m2 * inside * speed_m_per_s
+    if n:
+        sgn = 1.0 if speed_m_per_s > 0 else (-1.0 if speed_m_per_s < 0 else 0.0)
+        for top, bottom, friction, viscous in stack.shaft_terms[:n]:
+            inside = (depth_m if depth_m < bottom else bottom) - top
+            if inside > 0:
+                f -= sgn * friction * inside + viscous * inside * speed_m_per_s
     # Cutting at the tip while advancing in a ruptured layer.
     if n > 0 and speed_m_per_s > 0 and depth_m >= state.max_depth_m - 1e-5:
         i = min(stack.layer_at(depth_m), n - 1)
