@@ -670,7 +670,7 @@ def run_impedance(
     on the tool axis, gravity and Coriolis compensation from the plant model."""
     import mujoco
 
-    from execute.impedance import ImpedanceMemory, impedance_wrench
+    from execute.impedance import ImpedanceMemory, impedance_wrench, wrench3
 
     m, d = physics.model, physics.data
     dt = CONTROL_DT_S
@@ -696,11 +696,23 @@ def run_impedance(
     wrench = np.zeros(6)
     pos, vel, acc = traj.pos_m, traj.vel_m_per_s, traj.acc_m_per_s2
     accel_any = np.abs(acc).sum(axis=1) > 0
+    # views into MuJoCo's data and bound functions, looked up once for the hot path
+    tip_xpos, tip_xmat, ft_xpos = tip_site.xpos, tip_site.xmat, d.site("ft_sensor").xpos
+    qvel, qfrc_bias, ctrl = d.qvel, d.qfrc_bias, d.ctrl
+    jac_t = jac.T
+    tau = np.zeros(m.nv)
+    apply_tip_force = physics.force_at_site_fn("needle", "tip")
+    jac_site, solve_m = mujoco.mj_jacSite, mujoco.mj_solveM
+    kc_tuple = params.stiffness_c_n_per_m
+    if len(kc_tuple) == 3:
+        wrench_fn, consts = wrench3, (params.damping_n_s_per_m, kc_tuple)
+    else:
+        wrench_fn, consts = None, None
     for k in range(traj.n):
         t = d.time
-        mujoco.mj_jacSite(m, d, jp, jr, tip_id)
-        tw = (jac @ d.qvel).tolist()
-        x = tip_site.xpos.tolist()
+        jac_site(m, d, jp, jr, tip_id)
+        tw = (jac @ qvel).tolist()
+        x = tip_xpos.tolist()
         xd = pos[k].tolist()
         vd = vel[k].tolist()
         e = [x[0] - xd[0], x[1] - xd[1], x[2] - xd[2]]
@@ -708,22 +720,25 @@ def run_impedance(
         kv = kv_of_step[k]
         lam = None
         if accel_any[k]:
-            mujoco.mj_solveM(m, d, minv_j, jp)  # rows: (M^-1 J^T)^T
+            solve_m(m, d, minv_j, jp)  # rows: (M^-1 J^T)^T
             lam = np.linalg.inv(jp @ minv_j.T)  # Lambda(x) (2.12), translational block
-        f_c, tank, mem, info = impedance_wrench(e, de, acc[k], lam, tank, mem, params, tank_params, (kv, kv, kv), dt)
+        if wrench_fn is not None:  # impedance_wrench's three-axis case, called directly
+            f_c, tank, mem, info = wrench_fn(e, de, acc[k], lam, tank, mem, consts[0], consts[1], tank_params, (kv, kv, kv), dt)
+        else:
+            f_c, tank, mem, info = impedance_wrench(e, de, acc[k], lam, tank, mem, params, tank_params, (kv, kv, kv), dt)
         run.supplied_j += dt * (f_tissue[0] * de[0] + f_tissue[1] * de[1] + f_tissue[2] * de[2])  # port (F_ext, e')
-        xm = tip_site.xmat  # row-major 3x3: the tool z axis is column 2
-        cx, cy, cz = float(xm[2]), float(xm[5]), float(xm[8])
+        # row-major 3x3: the tool z axis is column 2
+        cx, cy, cz = float(tip_xmat[2]), float(tip_xmat[5]), float(tip_xmat[8])
         wrench[:3] = f_c
         wrench[3] = ks * (cy * zz - cz * zy) - ds * tw[3]
         wrench[4] = ks * (cz * zx - cx * zz) - ds * tw[4]
         wrench[5] = ks * (cx * zy - cy * zx) - ds * tw[5]
-        d.ctrl[:] = jac.T @ wrench + d.qfrc_bias
-        qv = d.qvel
-        run.joint_dissipated_j += dt * joint_damping * float(qv @ qv)
+        np.matmul(jac_t, wrench, out=tau)
+        np.add(tau, qfrc_bias, out=ctrl)
+        run.joint_dissipated_j += dt * joint_damping * float(qvel @ qvel)
         physics.step()
         # tissue along the insertion axis
-        tip = tip_site.xpos.tolist()
+        tip = tip_xpos.tolist()
         dl = [tip[0] - en[0], tip[1] - en[1], tip[2] - en[2]]
         depth = dl[0] * zx + dl[1] * zy + dl[2] * zz
         speed = (depth - prev_depth) / dt if prev_depth is not None else 0.0
@@ -733,11 +748,12 @@ def run_impedance(
         if tstate.n_punctured != n_before:
             run.punctures.append({"t_s": round(t, 4), "layer": stack.layers[n_before].name, "depth_m": round(depth, 5)})
         if tstate.n_punctured:
-            fl = tis.lateral_force(stack, tstate, depth, np.array([dl[i] - depth * ax_list[i] for i in range(3)])).tolist()
+            kl = -tis.lateral_stiffness(stack, tstate, depth)  # tis.lateral_force, per axis
+            fl = (kl * (dl[0] - depth * zx), kl * (dl[1] - depth * zy), kl * (dl[2] - depth * zz))
         else:
             fl = (0.0, 0.0, 0.0)
         f_tissue = [fa * zx + fl[0], fa * zy + fl[1], fa * zz + fl[2]]
-        physics.apply_force_at_site("needle", "tip", f_tissue)
+        apply_tip_force(f_tissue)
         if tank.energy_j < run.tank_min:
             run.tank_min = tank.energy_j
         if k % LOG_EVERY == 0:
@@ -754,9 +770,8 @@ def run_impedance(
                 t_ns = physics.time_ns
                 mlog.write("/controller/tank", t_ns, {"energy_j": tank.energy_j, "sigma": tank.sigma, "w": list(info.wx_t_n), "applied": info.applied, "k_v_n_per_m": kv})
                 mlog.write("/controller/setpoint", t_ns, {"x_d_m": xd, "x_ref_m": xd, "x_m": x})
-                r = tip_site.xpos - d.site("ft_sensor").xpos
-                tq = [float(r[1] * f_tissue[2] - r[2] * f_tissue[1]), float(r[2] * f_tissue[0] - r[0] * f_tissue[2]),
-                      float(r[0] * f_tissue[1] - r[1] * f_tissue[0])]
+                r = (tip_xpos - ft_xpos).tolist()
+                tq = [r[1] * f_tissue[2] - r[2] * f_tissue[1], r[2] * f_tissue[0] - r[0] * f_tissue[2], r[0] * f_tissue[1] - r[1] * f_tissue[0]]
                 mlog.write("/sensor/wrench", t_ns, {"force_n": f_meas, "torque_nm": tq, "valid": True})
         run.k_steps = k + 1
     run.e_end_m = tuple(e)
