@@ -151,6 +151,18 @@ class MotionPlanner:
         needle = fcl.CollisionObject(fcl.Capsule(TOOL_RADIUS_M, L), fcl.Transform(R, tip - 0.5 * L * u))
         return needle, holder
 
+    def _boxes(self) -> tuple[np.ndarray, np.ndarray]:
+        """Boxes (lo (n, 3), hi (n, 3)) of the obstacles, rebuilt when the list changes; an
+        obstacle without a box gets an infinite one (never culled)."""
+        key = tuple(map(id, self.obstacles))
+        cached = self.__dict__.get("_box_cache")
+        if cached is None or cached[0] != key:
+            inf = np.full(3, np.inf)
+            lo = np.array([o.aabb_m[0] if o.aabb_m is not None else -inf for o in self.obstacles]).reshape(-1, 3)
+            hi = np.array([o.aabb_m[1] if o.aabb_m is not None else inf for o in self.obstacles]).reshape(-1, 3)
+            cached = self.__dict__["_box_cache"] = (key, lo, hi)
+        return cached[1], cached[2]
+
     def clearance(self, tip, u, stop_below: float = -math.inf) -> tuple[str | None, float]:
         """Smallest (distance - required minimum) over enabled obstacles, and its obstacle.
 
@@ -162,26 +174,25 @@ class MotionPlanner:
         import fcl
 
         tip = np.asarray(tip, float)
-        obs = [o for o in self.obstacles if o.enabled]
-        req_d = np.array([self.min_distance_m.get(o.kind, 0.0) for o in obs])
-        lb = np.full(len(obs), -math.inf)
-        boxed = [i for i, o in enumerate(obs) if o.aabb_m is not None]
-        if boxed:
-            c, r = tool_spheres(tip, np.asarray(u, float) / np.linalg.norm(u), self.needle_length_m, self.holding_needle)
-            lo = np.array([obs[i].aabb_m[0] for i in boxed])
-            hi = np.array([obs[i].aabb_m[1] for i in boxed])
-            lb[boxed] = box_lower_bounds(c, r, lo, hi)
-        bound = lb - req_d
+        obs = self.obstacles
+        if not obs:
+            return None, math.inf
+        md = self.min_distance_m
+        req_d = [md.get(o.kind, 0.0) for o in obs]
+        lo, hi = self._boxes()
+        c, r = tool_spheres(tip, np.asarray(u, float) / np.linalg.norm(u), self.needle_length_m, self.holding_needle)
+        bound = (box_lower_bounds(c, r, lo, hi) - req_d).tolist()
         tool = self._tool(tip, u)
         worst, name = math.inf, None
         req = fcl.DistanceRequest()
-        for i in np.argsort(bound, kind="stable").tolist():
+        for i in sorted(range(len(obs)), key=bound.__getitem__):
             if bound[i] >= worst:
                 break  # every obstacle left is at least this far
             o = obs[i]
+            if not o.enabled:
+                continue
             for part in tool:
-                d = fcl.distance(part, o.obj, req, fcl.DistanceResult())
-                margin = d - req_d[i]
+                margin = fcl.distance(part, o.obj, req, fcl.DistanceResult()) - req_d[i]
                 if margin < worst:
                     worst, name = float(margin), o.name
             if worst < stop_below:
@@ -191,8 +202,9 @@ class MotionPlanner:
     def valid(self, tip, u) -> bool:
         self.n_checks += 1
         tip = np.asarray(tip, float)
-        lo, hi = self.bounds_m
-        if np.any(tip < lo) or np.any(tip > hi):
+        x, y, z = tip.tolist()
+        (lx, ly, lz), (hx, hy, hz) = self.bounds_m
+        if not (lx <= x <= hx and ly <= y <= hy and lz <= z <= hz):
             return False
         if self.reach is not None:
             w = tip - self.needle_length_m * np.asarray(u, float)
@@ -216,8 +228,10 @@ class MotionPlanner:
 
         def pose(state):
             r = state.rotation()
-            q = np.array([r.w, r.x, r.y, r.z])
-            return np.array([state.getX(), state.getY(), state.getZ()]), _dir_from_quat(q)
+            w, x, y, z = r.w, r.x, r.y, r.z
+            # dirs_from_quats for one quaternion, in scalars (identical arithmetic)
+            u = np.array([-(2 * (x * z + w * y)), -(2 * (y * z - w * x)), -(1 - 2 * (x * x + y * y))])
+            return np.array([state.getX(), state.getY(), state.getZ()]), u
 
         def checker(state) -> bool:
             p, u = pose(state)
@@ -261,9 +275,3 @@ def _quat_from_dir(u):
     from execute.loop import quat_from_dir
 
     return quat_from_dir(np.asarray(u, float) / np.linalg.norm(u))
-
-
-def _dir_from_quat(q):
-    from execute.loop import dirs_from_quats
-
-    return dirs_from_quats(np.asarray(q, float)[None])[0]
