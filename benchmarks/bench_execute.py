@@ -4,8 +4,12 @@ and as ratios against a bare ``mj_step`` loop on the same model, measured in thi
     .venv/bin/python benchmarks/bench_execute.py [--repeat 3]
 
 Rows: the I-SUR admittance loop (thesis-admittance: supervisor, trajectory, admittance with tank,
-tissue, monitors, 100 Hz MCAP logging) and the 7-DOF WAM impedance loop (thesis-impedance,
-Jacobians, Lambda(x) feed-forward, 100 Hz MCAP logging). Target: at least 30x real time
+tissue, monitors, 100 Hz MCAP logging), the 7-DOF WAM impedance loop (thesis-impedance,
+Jacobians, Lambda(x) feed-forward, 100 Hz MCAP logging), and what ``isur execute PLAN`` runs:
+the bundled good plan on the kidney_box_t1 phantom (the admittance loop plus OMPL/FCL motion
+planning at state entries and the 50 Hz FCL proximity monitor against the anatomy), timed as
+execution.json's wall time (the loop, planning included; "no planning" subtracts the time
+spent in MotionPlanner.plan). Target: at least 30x real time
 (REFERENCES.md: a bare Python impedance loop ran at about 36x here, bare mj_step about 63x).
 The load average is printed: other processes on the cores slow every row alike, which is
 why the ratio to the bare loop is the figure to compare across runs.
@@ -67,6 +71,55 @@ def impedance_rtf() -> tuple[float, float]:
     return sim / wall, sim / cpu, sim
 
 
+PHANTOM = ROOT / "datasets" / "phantoms" / "kidney_box_t1"
+PLAN = ROOT / "tests" / "data" / "phantom_plans" / "kidney_box_t1_good.json"
+
+
+def plan_scene_xml() -> str:
+    """The MuJoCo scene ``isur execute`` builds for the phantom plan (for the bare baseline)."""
+    from cryoplan.anatomy import load_anatomy
+    from cryoplan.case import load_case
+    from cryoplan.plan import load_plan
+    from execute.constants import CONTROL_DT_S
+    from execute.scene import isur_scene
+    from execute.world import build_world
+
+    case = load_case(PHANTOM)
+    world = build_world(case, load_anatomy(case), load_plan(PLAN))
+    vis = {n: (m, role) for n, (m, role, _c, _cl) in world.meshes_robot.items()}
+    return isur_scene(CONTROL_DT_S, vis, world.probe_center_m, world.probe_arm_m)
+
+
+def plan_rtf() -> tuple[float, float, float, float]:
+    """(RTF, cpu RTF, sim s, RTF without the motion planner's time) of execute_plan; the cpu
+    figure is over the whole call (world building and MCAP scene included), the others over
+    the loop."""
+    from execute import figures, runner
+    from execute.motion_planner import MotionPlanner
+
+    spent = [0.0]
+    plan = MotionPlanner.plan
+
+    def timed_plan(self, *a, **k):
+        t = time.perf_counter()
+        try:
+            return plan(self, *a, **k)
+        finally:
+            spent[0] += time.perf_counter() - t
+
+    figures_fn = figures.admittance_figures
+    MotionPlanner.plan, figures.admittance_figures = timed_plan, lambda *a, **k: None  # figures are not simulation
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            c0 = time.process_time()
+            res = runner.execute_plan(PLAN, PHANTOM, Path(tmp))
+            cpu = time.process_time() - c0
+    finally:
+        MotionPlanner.plan, figures.admittance_figures = plan, figures_fn
+    wall = res.wall_time_s  # the loop (planning included), as execution.json reports it
+    return res.sim_time_s / wall, res.sim_time_s / cpu, res.sim_time_s, res.sim_time_s / (wall - spent[0])
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=1)
@@ -89,6 +142,16 @@ def main() -> int:
             b2 = bare_rtf(xml, 5.0)
             bw, bc = 0.5 * (b1[0] + b2[0]), 0.5 * (b1[1] + b2[1])
             print(f"{name:<24}{sim:>7.1f}{rtf:>7.1f}x{bw:>7.1f}x{rtf / bw:>7.3f}{cpu_rtf:>8.1f}x{bc:>8.1f}x{cpu_rtf / bc:>7.3f}")
+            worst.append((rtf, cpu_rtf))
+        if (PHANTOM / "case.yaml").exists():
+            xml = plan_scene_xml()
+            b1 = bare_rtf(xml, 5.0)
+            rtf, cpu_rtf, sim, rtf_np = plan_rtf()
+            b2 = bare_rtf(xml, 5.0)
+            bw, bc = 0.5 * (b1[0] + b2[0]), 0.5 * (b1[1] + b2[1])
+            name = "isur execute (phantom)"  # cpu: whole call
+            print(f"{name:<24}{sim:>7.1f}{rtf:>7.1f}x{bw:>7.1f}x{rtf / bw:>7.3f}{cpu_rtf:>8.1f}x{bc:>8.1f}x{cpu_rtf / bc:>7.3f}"
+                  f"   no planning {rtf_np:.1f}x")
             worst.append((rtf, cpu_rtf))
     print(f"slowest loop: {min(w for w, _ in worst):.1f}x real time (wall), {min(c for _, c in worst):.1f}x (cpu); target >= 30x")
     return 0

@@ -533,7 +533,7 @@ class AdmittanceLoop:
         if self.tank.energy_j < self.tank_min:
             self.tank_min = self.tank.energy_j
         if self.k % LOG_EVERY == 0:
-            self._record(t, x_d, np.array(x_ref), np.array(tip), kv, info, st)
+            self._record(t, xd, x_ref, tip, kv, info, st)
         self.k += 1
 
     def _track_in_tumor(self, tip) -> bool:
@@ -545,10 +545,12 @@ class AdmittanceLoop:
         return depth >= site.tumor_depth_range_m[0]
 
     def _record(self, t, x_d, x_ref, tip, kv, info, st):
+        """Record and log one sample; ``x_d``, ``x_ref``, ``tip`` are lists of floats that the
+        caller does not modify afterwards (stored as they are)."""
         r = self.rec
         r["t"].append(t)
-        r["x_d"].append(x_d.copy())
-        r["x_ref"].append(x_ref.copy())
+        r["x_d"].append(x_d)
+        r["x_ref"].append(x_ref)
         r["x"].append(tip)
         r["energy"].append(self.tank.energy_j)
         r["kv"].append(kv)
@@ -559,13 +561,13 @@ class AdmittanceLoop:
             t_ns = self.physics.time_ns
             m = self.mlog
             m.write("/controller/tank", t_ns, {"energy_j": self.tank.energy_j, "sigma": self.tank.sigma, "w": list(info.w_n), "applied": info.applied, "k_v_n_per_m": kv})
-            m.write("/controller/setpoint", t_ns, {"x_d_m": x_d.tolist(), "x_ref_m": x_ref.tolist(), "x_m": tip.tolist()})
+            m.write("/controller/setpoint", t_ns, {"x_d_m": x_d, "x_ref_m": x_ref, "x_m": tip})
             m.write("/sensor/wrench", t_ns, {"force_n": list(self.f_sensor), "torque_nm": self._sensor_torque(),
                                              "valid": t - self.last_sensor_t < self.mon.dropout_timeout_s})
             if self.k % (LOG_EVERY * 4) != 0:
                 return
             q = quat_from_dir(self.u_d)
-            pos = dict(zip("xyz", tip.tolist()))
+            pos = {"x": tip[0], "y": tip[1], "z": tip[2]}
             rot = {"w": q[0], "x": q[1], "y": q[2], "z": q[3]}
             m.write("/tool/pose", t_ns, {"timestamp": stamp(t_ns), "frame_id": "robot_base", "pose": {"position": pos, "orientation": rot}})
             m.write("/tf", t_ns, {"timestamp": stamp(t_ns), "parent_frame_id": "robot_base", "child_frame_id": "needle_tip", "translation": pos, "rotation": rot})
