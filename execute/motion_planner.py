@@ -183,18 +183,19 @@ class MotionPlanner:
         c, r = tool_spheres(tip, np.asarray(u, float) / np.linalg.norm(u), self.needle_length_m, self.holding_needle)
         bound = (box_lower_bounds(c, r, lo, hi) - req_d).tolist()
         tool = self._tool(tip, u)
-        worst, name = math.inf, None
+        # the answer of querying every obstacle in list order: smallest margin, first on ties
+        worst, name, worst_i = math.inf, None, len(obs)
         req = fcl.DistanceRequest()
         for i in sorted(range(len(obs)), key=bound.__getitem__):
-            if bound[i] >= worst:
-                break  # every obstacle left is at least this far
+            if bound[i] > worst:
+                break  # every obstacle left is farther
             o = obs[i]
             if not o.enabled:
                 continue
             for part in tool:
                 margin = fcl.distance(part, o.obj, req, fcl.DistanceResult()) - req_d[i]
-                if margin < worst:
-                    worst, name = float(margin), o.name
+                if margin < worst or (margin == worst and i < worst_i):
+                    worst, name, worst_i = float(margin), o.name, i
             if worst < stop_below:
                 break
         return name, worst

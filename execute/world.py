@@ -11,6 +11,7 @@ robot actually follows.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -37,7 +38,8 @@ class World:
     home_m: np.ndarray
     needle_change_m: np.ndarray
     robot_from_patient: np.ndarray
-    _forbidden_boxes: tuple | None = None  # (lo (n, 3), hi (n, 3), clearance (n,)) of the forbidden structures
+    _forbidden_boxes: tuple | None = None  # (lo (n, 3), hi (n, 3), clearance [n]) of the forbidden structures
+    _last_fcl: list | None = None  # per forbidden structure, its last fcl distance and the shaft's ends then
 
     def configure_for_state(self, state: str) -> None:
         """The supervisor's run-time reconfiguration of the planner (thesis sec. 4.3.2): wide
@@ -61,33 +63,59 @@ class World:
 
     def distance_fn(self, tip_m, back_m):
         """(name, distance_m, clearance_m) of the forbidden structure nearest the needle shaft
-        (nearest relative to its clearance). Structures are queried nearest first by a lower
-        bound (spheres along the shaft against each structure's box) and skipped once the bound
-        cannot beat the best found, which gives the same answer as querying all of them."""
+        (nearest relative to its clearance), as fcl gives it when every structure is queried.
+
+        Structures are queried nearest first by a lower bound on their distance and skipped
+        once the bound cannot beat the best found. The bound is the larger of two: spheres
+        along the shaft against the structure's box, and the structure's last fcl distance
+        minus how far the shaft has moved since (distance to a fixed set changes at most by
+        the largest displacement of the shaft's points, which is at one of its ends), less a
+        micrometre for fcl's own tolerance. The nearest structure is always queried."""
         import fcl
 
         from execute.motion_planner import TOOL_RADIUS_M, box_lower_bounds, rot_z_to, shaft_spheres
 
+        tip_m, back_m = np.asarray(tip_m, float), np.asarray(back_m, float)
         L = float(np.linalg.norm(tip_m - back_m))
         u = (tip_m - back_m) / L
+        n = len(self.forbidden)
         if self._forbidden_boxes is None:
             self._forbidden_boxes = (np.array([o.aabb_m[0] for o in self.forbidden]).reshape(-1, 3),
                                      np.array([o.aabb_m[1] for o in self.forbidden]).reshape(-1, 3),
-                                     np.array([self.clearance_m.get(o.name, 0.0) for o in self.forbidden]))
+                                     [self.clearance_m.get(o.name, 0.0) for o in self.forbidden])
+            self._last_fcl = [None] * n  # per structure: (distance_m, tip, back) of its last query
         lo, hi, clear = self._forbidden_boxes
-        c, r = shaft_spheres(tip_m, u, L)
-        bound = box_lower_bounds(c, r, lo, hi) - clear
+        last = self._last_fcl
+        (tx, ty, tz), (bx, by, bz) = tip_m.tolist(), back_m.tolist()
+        bound = [0.0] * n
+        need_boxes = False
+        for i in range(n):
+            memo = last[i]
+            if memo is None or memo[0] < 0.0:  # never queried, or in contact (fcl gives -1)
+                bound[i] = -math.inf
+                need_boxes = True
+                continue
+            d, (px, py, pz), (qx, qy, qz) = memo
+            moved = max(math.sqrt((tx - px) ** 2 + (ty - py) ** 2 + (tz - pz) ** 2), math.sqrt((bx - qx) ** 2 + (by - qy) ** 2 + (bz - qz) ** 2))
+            lb = d - moved - 1e-6
+            bound[i] = (lb if lb > 0.0 else -1.0) - clear[i]  # fcl gives -1 in contact, which only lb <= 0 admits
+        if need_boxes:
+            c, r = shaft_spheres(tip_m, u, L)
+            box = (box_lower_bounds(c, r, lo, hi)).tolist()
+            bound = [max(bound[i], box[i] - clear[i]) for i in range(n)]
         shaft = fcl.CollisionObject(fcl.Capsule(TOOL_RADIUS_M, L), fcl.Transform(rot_z_to(u), 0.5 * (tip_m + back_m)))
-        best = (None, np.inf, 0.0)
+        # the answer of querying every structure in list order: smallest margin, first on ties
+        best, best_margin, best_i = (None, np.inf, 0.0), math.inf, n
         req = fcl.DistanceRequest()
-        for i in np.argsort(bound, kind="stable").tolist():
-            if bound[i] >= best[1] - best[2]:
+        for i in sorted(range(n), key=bound.__getitem__):
+            if bound[i] > best_margin:
                 break
             o = self.forbidden[i]
             d = fcl.distance(shaft, o.obj, req, fcl.DistanceResult())
-            c_i = float(clear[i])
-            if d - c_i < best[1] - best[2]:
-                best = (o.name, float(d), c_i)
+            last[i] = (float(d), (tx, ty, tz), (bx, by, bz))
+            margin = d - clear[i]
+            if margin < best_margin or (margin == best_margin and i < best_i):
+                best, best_margin, best_i = (o.name, float(d), clear[i]), margin, i
         return best
 
 

@@ -160,10 +160,12 @@ def test_culled_clearance_and_monitor_equal_querying_every_obstacle():
     mp = world.planner
     rng = np.random.default_rng(3)
     e0 = world.sites[0].entry_true_m
-    for k in range(150):
-        tip = e0 + rng.normal(0.0, 0.06, 3)
-        u = rng.normal(size=3)
-        u /= np.linalg.norm(u)
+    u0 = world.sites[0].task.direction_robot
+    # random poses, then the needle's own line in 1 mm steps (where the monitor reuses its last answers)
+    poses = [(e0 + rng.normal(0.0, 0.06, 3), rng.normal(size=3)) for _ in range(150)]
+    poses += [(e0 + s * u0, u0 + rng.normal(0.0, 1e-3, 3)) for s in np.arange(-0.05, 0.08, 0.001)]
+    for k, (tip, u) in enumerate(poses):
+        u = u / np.linalg.norm(u)
         mp.holding_needle = k % 5 != 0
         assert mp.clearance(tip, u) == _brute_clearance(mp, tip, u)
         if np.all(tip >= mp.bounds_m[0]) and np.all(tip <= mp.bounds_m[1]) and mp.reach is None:
