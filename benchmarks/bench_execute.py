@@ -40,7 +40,7 @@ def bare_rtf(xml: str, sim_s: float) -> float:
     return sim_s / (time.perf_counter() - t0), sim_s / (time.process_time() - c0)
 
 
-def admittance_rtf() -> tuple[float, float]:
+def admittance_rtf(compiled: bool = True) -> tuple[float, float]:
     from execute.loop import register_channels
     from execute.mcaplog import McapLog
     from execute.reproduce import run_thesis_admittance
@@ -49,7 +49,7 @@ def admittance_rtf() -> tuple[float, float]:
         mlog = McapLog.open(Path(tmp) / "run.mcap")
         register_channels(mlog)
         t0, c0 = time.perf_counter(), time.process_time()
-        loop = run_thesis_admittance(mlog=mlog)
+        loop = run_thesis_admittance(mlog=mlog, compiled=compiled)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         mlog.close()
     return loop.t / wall, loop.t / cpu, loop.t
@@ -90,7 +90,7 @@ def plan_scene_xml() -> str:
     return isur_scene(CONTROL_DT_S, vis, world.probe_center_m, world.probe_arm_m)
 
 
-def plan_rtf() -> tuple[float, float, float, float]:
+def plan_rtf(compiled: bool = True) -> tuple[float, float, float, float]:
     """(RTF, cpu RTF, sim s, RTF without the motion planner's time) of execute_plan; the cpu
     figure is over the whole call (world building and MCAP scene included), the others over
     the loop."""
@@ -112,7 +112,7 @@ def plan_rtf() -> tuple[float, float, float, float]:
     try:
         with tempfile.TemporaryDirectory() as tmp:
             c0 = time.process_time()
-            res = runner.execute_plan(PLAN, PHANTOM, Path(tmp))
+            res = runner.execute_plan(PLAN, PHANTOM, Path(tmp), compiled=compiled)
             cpu = time.process_time() - c0
     finally:
         MotionPlanner.plan, figures.admittance_figures = plan, figures_fn
@@ -125,9 +125,11 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=1)
     args = ap.parse_args()
     from execute.constants import CONTROL_DT_S
+    from execute.kernel import warm_up
     from execute.scene import isur_scene, wam_scene
 
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+    print(f"compiled admittance periods (execute/kernel.py): loaded in {warm_up():.2f} s, once per process, not in the rows")
     print("RTF = sim time / wall time; cpu RTF = sim time / this process's CPU time (less sensitive to")
     print("other processes on a shared machine); ratio = loop RTF / bare mj_step RTF, same clock.")
     print(f"{'loop':<24}{'sim s':>7}{'RTF':>8}{'bare':>8}{'ratio':>7}{'cpu RTF':>9}{'cpu bare':>9}{'ratio':>7}")
@@ -135,6 +137,7 @@ def main() -> int:
     for _ in range(args.repeat):
         for name, fn, xml in (
             ("admittance (I-SUR)", admittance_rtf, isur_scene(CONTROL_DT_S)),
+            ("  same, all in Python", lambda: admittance_rtf(compiled=False), isur_scene(CONTROL_DT_S)),
             ("impedance (7-DOF WAM)", impedance_rtf, wam_scene(CONTROL_DT_S)),
         ):
             b1 = bare_rtf(xml, 5.0)
@@ -142,18 +145,22 @@ def main() -> int:
             b2 = bare_rtf(xml, 5.0)
             bw, bc = 0.5 * (b1[0] + b2[0]), 0.5 * (b1[1] + b2[1])
             print(f"{name:<24}{sim:>7.1f}{rtf:>7.1f}x{bw:>7.1f}x{rtf / bw:>7.3f}{cpu_rtf:>8.1f}x{bc:>8.1f}x{cpu_rtf / bc:>7.3f}")
-            worst.append((rtf, cpu_rtf))
+            if not name.startswith(" "):
+                worst.append((rtf, cpu_rtf))
         if (PHANTOM / "case.yaml").exists():
             xml = plan_scene_xml()
-            b1 = bare_rtf(xml, 5.0)
-            rtf, cpu_rtf, sim, rtf_np = plan_rtf()
-            b2 = bare_rtf(xml, 5.0)
-            bw, bc = 0.5 * (b1[0] + b2[0]), 0.5 * (b1[1] + b2[1])
-            name = "isur execute (phantom)"  # cpu: whole call
-            print(f"{name:<24}{sim:>7.1f}{rtf:>7.1f}x{bw:>7.1f}x{rtf / bw:>7.3f}{cpu_rtf:>8.1f}x{bc:>8.1f}x{cpu_rtf / bc:>7.3f}"
-                  f"   no planning {rtf_np:.1f}x")
-            worst.append((rtf, cpu_rtf))
-    print(f"slowest loop: {min(w for w, _ in worst):.1f}x real time (wall), {min(c for _, c in worst):.1f}x (cpu); target >= 30x")
+            for name, compiled in (("isur execute (phantom)", True), ("  same, all in Python", False)):
+                b1 = bare_rtf(xml, 5.0)
+                rtf, cpu_rtf, sim, rtf_np = plan_rtf(compiled)
+                b2 = bare_rtf(xml, 5.0)
+                bw, bc = 0.5 * (b1[0] + b2[0]), 0.5 * (b1[1] + b2[1])
+                # cpu: the whole call (world, scene log, planning), wall: the loop
+                print(f"{name:<24}{sim:>7.1f}{rtf:>7.1f}x{bw:>7.1f}x{rtf / bw:>7.3f}{cpu_rtf:>8.1f}x{bc:>8.1f}x{cpu_rtf / bc:>7.3f}"
+                      f"   no planning {rtf_np:.1f}x")
+                if compiled:
+                    worst.append((rtf, cpu_rtf))
+    print(f"slowest loop as run (compiled where it applies): {min(w for w, _ in worst):.1f}x real time (wall), "
+          f"{min(c for _, c in worst):.1f}x (cpu); target >= 30x")
     return 0
 
 

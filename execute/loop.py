@@ -28,7 +28,7 @@ from execute.mcaplog import LOG_LEVEL_ERROR, LOG_LEVEL_INFO, McapLog, stamp
 from execute.registration import NeedleTask
 from execute.scene import NEEDLE_LENGTH_M, NEEDLE_MASS_KG
 from execute.supervisor import EVENT_REASONS, StiffnessCommand, Supervisor
-from execute.tank import TankParams, tank_init
+from execute.tank import TankParams, TankState, tank_init
 from execute.trajectory import Limits, Trajectory, from_waypoints, hold
 
 log = logging.getLogger(__name__)
@@ -201,6 +201,7 @@ class AdmittanceLoop:
     surgeon_delay_s: float = 2.0
     teleop_on_miss: bool = False  # the surgeon takes over after a tumour miss (thesis ch. 4.3.3)
     mlog: McapLog | None = None
+    compiled: bool = True  # run quiet periods in execute/kernel.py (same numbers; False: every period in Python)
 
     def __post_init__(self):
         self.dt = CONTROL_DT_S
@@ -244,6 +245,8 @@ class AdmittanceLoop:
         self._apply_tip_force = self.physics.force_at_site_fn("needle", "tip")
         pa = self.params
         self._adm_consts = (pa.inertia_kg, pa.damping_n_s_per_m, pa.stiffness_c_n_per_m, self.dt, 0.5 * self.dt * self.dt)
+        self._kernel = None
+        self.n_compiled = 0  # periods run by the compiled kernel
         self._noise = self.rng.normal(0.0, self.sensor_noise_n, (4096, 3)).tolist()
         self.f_tissue = [0.0, 0.0, 0.0]
         self.x_d = self.home_m.copy()
@@ -316,6 +319,7 @@ class AdmittanceLoop:
         self.traj = from_waypoints(waypoints, self.dt, lim, quats, rot_speed_rad_per_s=WRIST_SPEED_RAD_PER_S)
         self.traj_dirs = dirs_from_quats(self.traj.quat_wxyz)
         self._traj_n = self.traj.n
+        self._traj_rows = None  # (positions, directions as tuples) for the compiled periods, built on demand
         self.ti = 0
         self.moving = True
 
@@ -323,6 +327,7 @@ class AdmittanceLoop:
         self.traj = hold(self.x_d, quat_from_dir(self.u_d), 0.0, self.dt)
         self.traj_dirs = np.tile(self.u_d, (self.traj.n, 1))
         self._traj_n = self.traj.n
+        self._traj_rows = None
         self.ti = 0
         self.moving = False
 
@@ -600,8 +605,14 @@ class AdmittanceLoop:
         """Step until the chart is final, or it rests in a safe state for ``settle_s``, or ``max_s``."""
         n_max = int(round(max_s / self.dt))
         idle_since = None
-        for _ in range(n_max):
+        k_run = 0
+        while k_run < n_max:
+            if self.compiled:
+                k_run += self._quiet_steps(n_max - k_run)  # changes no state the checks below read
+                if k_run >= n_max:
+                    break
             self.step()
+            k_run += 1
             st = self.sup.state
             if self.sup.final:
                 break
@@ -611,6 +622,154 @@ class AdmittanceLoop:
                     break
             else:
                 idle_since = None
+
+    def _quiet_steps(self, n_max: int) -> int:
+        """Run up to ``n_max`` periods in the compiled kernel, stopping before the first one
+        that needs Python (execute/kernel.py); the number run. Where the kernel does not
+        model the situation (a safe or final state, tank disabled, sensor-dropout or bending
+        scenarios in their phase), none."""
+        state = self.sup._state
+        sc = self.scenario
+        if (state in _NOT_QUIET or not self.tank_params.enabled or self.traj is None
+                or (sc.dropout_at_depth_m is not None and self.mounted) or (sc.bend_per_depth and state == "penetrate")):
+            return 0
+        n_max = min(n_max, LOG_EVERY - 1)
+        kern = self._kernel
+        if kern is None:
+            try:
+                from execute.kernel import compiled
+
+                kern = self._kernel = _KernelArgs(compiled(), self)
+            except ImportError as exc:  # numba missing: every period in Python
+                log.warning("compiled loop unavailable (%s); running in Python", exc)
+                self.compiled = False
+                return 0
+        n = kern.run(self, n_max, state)
+        self.n_compiled += n
+        return n
+
+
+_NOT_QUIET = frozenset(("exception", "teleoperated", "done", "aborted"))
+
+
+class _KernelArgs:
+    """The compiled kernel's buffers for one loop, and the copy of the loop's state in and out."""
+
+    def __init__(self, fn, loop: AdmittanceLoop):
+        from execute import kernel as kr
+
+        self.fn, self.kr = fn, kr
+        d = loop._data
+        self.ist = np.zeros(kr.N_INT, np.int64)
+        self.fst = np.zeros(kr.N_FLOAT)
+        self.c = np.zeros(kr.N_CONST)
+        self.noise = np.asarray(loop._noise, float)
+        self.yaw = np.zeros(LOG_EVERY)
+        self.pitch = np.zeros(LOG_EVERY)
+        self.punct = np.zeros((LOG_EVERY, 3))
+        self.addr = (loop._model._address, d._address)
+        needle = d.body("needle")
+        self.views = (d.ctrl, loop._tip_xpos, needle.xipos, needle.xfrc_applied)
+        self._layers = {}
+        lam, dmp, kc, h, hh = loop._adm_consts
+        c, K = self.c, kr
+        c[K.C_DT], c[K.C_PHYS_DT], c[K.C_SUBSTEPS] = h, loop._model.opt.timestep, loop._substeps
+        c[K.C_LAM0:K.C_LAM2 + 1], c[K.C_D0:K.C_D2 + 1], c[K.C_KC0:K.C_KC2 + 1] = lam, dmp, kc
+        c[K.C_HH], c[K.C_UPPER], c[K.C_EPS] = hh, loop.tank_params.upper_j, loop.tank_params.epsilon_j
+        c[K.C_NEEDLE_L], c[K.C_ZONE2], c[K.C_FORCE_LIMIT] = NEEDLE_LENGTH_M, TISSUE_ZONE_M**2, loop.mon.force_limit_n
+        sc = loop.scenario
+        c[K.C_SPIKE_N], c[K.C_SPIKE_AT], c[K.C_SPIKE_S] = sc.force_spike_n, sc.force_spike_at_depth_m, sc.force_spike_s
+        c[K.C_LOG_EVERY] = LOG_EVERY
+        c[K.C_PROX_EVERY] = loop.mon.proximity_every if loop.distance_fn is not None else 0
+
+    def layers(self, stack: tis.TissueStack) -> np.ndarray:
+        arr = self._layers.get(id(stack))
+        if arr is None:
+            rows = [(top, bottom, fr, vi, lay.cutting_n, lay.k1_n_per_m, lay.k2_n_per_m2, lay.puncture_n, lay.lateral_n_per_m)
+                    for (top, bottom, fr, vi), lay in zip(stack.shaft_terms, stack.layers)]
+            arr = np.array(rows, float).reshape(-1, self.kr.N_LAYER_COLS)
+            self._layers[id(stack)] = (stack, arr)  # keep the stack alive while its id is a key
+            return arr
+        return arr[1]
+
+    def run(self, loop: AdmittanceLoop, n_max: int, state: str) -> int:
+        K, ist, fst, c = self.kr, self.ist, self.fst, self.c
+        traj = loop.traj
+        if loop._traj_rows is None:
+            loop._traj_rows = (np.ascontiguousarray(traj.pos_m, float), np.ascontiguousarray(loop.traj_dirs, float),
+                               [tuple(r) for r in loop.traj_dirs.tolist()])
+        pos, dirs, dir_rows = loop._traj_rows
+        n_traj = loop._traj_n
+        # wrist angles of the coming periods, as _set_joints would compute them
+        ti = loop.ti
+        last_u, last_yaw, last_pitch = loop._last_u, loop._last_yaw, loop._last_pitch
+        us = []
+        for j in range(n_max):
+            i = ti + j if ti + j < n_traj else n_traj - 1
+            u = dir_rows[i]
+            if u != last_u:
+                yaw, pitch = wrist_angles(u)
+                yaw = last_yaw + (yaw - last_yaw + math.pi) % (2 * math.pi) - math.pi
+                last_yaw, last_pitch, last_u = yaw, pitch, u
+            self.yaw[j], self.pitch[j] = last_yaw, last_pitch
+            us.append((last_yaw, last_pitch, last_u))
+        site = loop._site
+        ts = loop.tstate
+        tank, adm = loop.tank, loop.adm
+        st_key = state
+        ist[K.I_K], ist[K.I_TI], ist[K.I_N_PUNCT] = loop.k, ti, ts.n_punctured
+        fst[K.F_T] = loop._data.time
+        fst[K.F_E0:K.F_E2 + 1] = adm.e_m
+        fst[K.F_V0:K.F_V2 + 1] = adm.v_m_per_s
+        fst[K.F_TANK_E:K.F_TANK_PAID + 1] = tank
+        fst[K.F_SUPPLIED] = loop.supplied_j
+        fst[K.F_FS0:K.F_FS2 + 1] = loop.f_sensor
+        fst[K.F_FT0:K.F_FT2 + 1] = loop.f_tissue
+        fst[K.F_LAST_SENSOR_T] = loop.last_sensor_t
+        has_prev = loop._prev_depth is not None
+        fst[K.F_PREV_DEPTH], fst[K.F_HAS_PREV_DEPTH] = (loop._prev_depth if has_prev else 0.0), float(has_prev)
+        fst[K.F_MAX_DEPTH] = ts.max_depth_m
+        fst[K.F_SPIKE_UNTIL] = loop.spike_until
+        fst[K.F_PHASE_ERR] = loop.phase_err.get(st_key, 0.0)
+        fst[K.F_TANK_MIN] = loop.tank_min
+        c[K.C_KV_FROM], c[K.C_KV_TO], c[K.C_KV_T0], c[K.C_KV_RAMP] = loop.kv_from, loop.kv_to, loop.kv_t0, loop.kv_ramp
+        c[K.C_WEIGHT] = NEEDLE_MASS_KG * G if loop.weight_on else 0.0
+        c[K.C_MOUNTED], c[K.C_PENETRATE] = float(loop.mounted), float(state == "penetrate")
+        c[K.C_PENDING_T] = loop.pending[0][0] if loop.pending else math.inf
+        c[K.C_MOVING], c[K.C_N_TRAJ] = float(loop.moving), n_traj
+        c[K.C_EN0:K.C_EN2 + 1] = site.entry_true_m
+        ctrl, tip_xpos, needle_xipos, xfrc = self.views
+        n = self.fn(self.addr[0], self.addr[1], n_max, ist, fst, c, pos, dirs, self.yaw, self.pitch, self.noise,
+                    self.layers(site.stack), self.punct, ctrl, tip_xpos, needle_xipos, xfrc)
+        if n == 0:
+            return 0
+        # the loop's state after n periods
+        loop.k, loop.ti = int(ist[K.I_K]), int(ist[K.I_TI])
+        i_last = loop.ti - 1 if loop.ti - 1 < n_traj else n_traj - 1
+        loop.x_d, loop.u_d = traj.pos_m[i_last], loop.traj_dirs[i_last]
+        loop._last_yaw, loop._last_pitch, loop._last_u = us[n - 1]
+        f = fst.tolist()
+        loop.adm = AdmittanceState((f[K.F_E0], f[K.F_E1], f[K.F_E2]), (f[K.F_V0], f[K.F_V1], f[K.F_V2]))
+        loop.tank = TankState(f[K.F_TANK_E], int(f[K.F_TANK_SIGMA]), f[K.F_TANK_STORED], f[K.F_TANK_DISS], f[K.F_TANK_PAID])
+        loop.supplied_j = f[K.F_SUPPLIED]
+        loop.f_sensor = [f[K.F_FS0], f[K.F_FS1], f[K.F_FS2]]
+        loop.last_sensor_t = f[K.F_LAST_SENSOR_T]
+        loop._frozen_ref = [xd + e for xd, e in zip(loop.x_d.tolist(), loop.adm.e_m)]
+        if loop.mounted:
+            loop.f_tissue = [f[K.F_FT0], f[K.F_FT1], f[K.F_FT2]]
+            loop._prev_depth = f[K.F_PREV_DEPTH]
+            punct = ts.punctures
+            for m in range(int(ist[K.I_N_NEW_PUNCT])):
+                t0, layer, depth = self.punct[m].tolist()
+                loop.punctures.append({"t_s": round(t0, 4), "needle": site.task.index, "layer": site.stack.layers[int(layer)].name,
+                                       "depth_m": round(depth, 5)})
+                punct = punct + (depth,)
+            loop.tstate = tis.TissueState(int(ist[K.I_N_PUNCT]), f[K.F_MAX_DEPTH], punct)
+            loop.spike_until = f[K.F_SPIKE_UNTIL]
+        if f[K.F_PHASE_ERR] > loop.phase_err.get(st_key, 0.0):
+            loop.phase_err[st_key] = f[K.F_PHASE_ERR]
+        loop.tank_min = f[K.F_TANK_MIN]
+        return n
 
 
 @dataclass

@@ -69,7 +69,7 @@ def admittance_phantom_site(entry_m=(0.0, 0.0, 0.05), direction=(0.0, 0.0, -1.0)
     return NeedleSite(task=task, entry_true_m=e_b, stack=stack, tumor_depth_range_m=tumor)
 
 
-def run_thesis_admittance(mlog=None, seed: int = 0, scenario=None):
+def run_thesis_admittance(mlog=None, seed: int = 0, scenario=None, compiled: bool = True):
     from execute.constants import CONTROL_DT_S
     from execute.loop import AdmittanceLoop, Scenario
     from execute.scene import isur_scene
@@ -88,6 +88,7 @@ def run_thesis_admittance(mlog=None, seed: int = 0, scenario=None):
         mlog=mlog,
         contact_offset_m=-0.003,
         limits=Limits(0.05, 0.1),
+        compiled=compiled,
     )
     loop.run(max_s=200.0)
     return loop

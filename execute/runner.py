@@ -185,8 +185,10 @@ def _impedance_result(run, seed, wall) -> Execution:
     )
 
 
-def execute_plan(plan_path, case_path, out: Path, scenario: str = "nominal", seed: int = 0, teleop: str | None = None) -> Execution:
+def execute_plan(plan_path, case_path, out: Path, scenario: str = "nominal", seed: int = 0, teleop: str | None = None,
+                 compiled: bool = True) -> Execution:
     """Run every needle of a cryo plan on the simulated I-SUR robot; write outputs into ``out``.
+    ``compiled=False`` runs every control period in Python (the reference; same numbers).
 
     With ``teleop`` (a coupling of execute.teleop), a tumour miss is followed by the surgeon's
     switch to teleoperation, and the switch is simulated from the state the run ended in
@@ -226,6 +228,10 @@ def execute_plan(plan_path, case_path, out: Path, scenario: str = "nominal", see
 
     mlog = _open_log(out)
     _write_scene(mlog, world)
+    if compiled:
+        from execute.kernel import warm_up
+
+        warm_up()  # load the compiled periods before the clock starts
     t0 = time.perf_counter()
     try:
         loop = AdmittanceLoop(
@@ -245,6 +251,7 @@ def execute_plan(plan_path, case_path, out: Path, scenario: str = "nominal", see
             configure=world.configure_for_state,
             on_needle_left=world.add_left_needle,
             teleop_on_miss=teleop is not None,
+            compiled=compiled,
         )
         loop.run(max_s=120.0 + 60.0 * len(world.sites))
     finally:

@@ -1,0 +1,272 @@
+"""Compiled quiet periods of the admittance loop (numba), bit-identical to ``AdmittanceLoop.step``.
+
+Most control periods of a run change nothing the supervisor sees: no event is due, no sample
+is logged, no proximity query, no monitor fires. :func:`quiet_steps` runs such periods in
+compiled code, calling MuJoCo's C ``mj_step`` directly, and stops *before* the first period
+that needs Python (a due event, a log or proximity tick, the end of the move, a force above
+the limit); the caller then runs that period with ``AdmittanceLoop.step``. The arithmetic is
+the Python step's, written in the same order (no fast-math, so no reassociation or fused
+multiply-add), which tests/execute/test_kernel.py checks digit for digit against runs with
+the kernel off. Wrist angles come precomputed from Python (``math.hypot`` is CPython's own).
+
+Why numba: the step is ~60 lines of scalar arithmetic around ``mj_step``; in CPython its
+interpreter overhead is ~85% of the period. numba compiles this Python with LLVM and can call
+a ctypes function pointer; a C extension would need a compiler and MuJoCo headers at install.
+The compiled function is cached in ``__pycache__`` (first use in a fresh clone: a few seconds).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+
+import llvmlite.binding as llvm
+import numba
+import numpy as np
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+log = logging.getLogger(__name__)
+
+# integer state (int64): what the kernel reads and advances
+I_K, I_TI, I_N_PUNCT, I_N_NEW_PUNCT, I_STOP = 0, 1, 2, 3, 4
+N_INT = 5
+# float state (float64)
+(F_T, F_E0, F_E1, F_E2, F_V0, F_V1, F_V2, F_TANK_E, F_TANK_SIGMA, F_TANK_STORED, F_TANK_DISS, F_TANK_PAID,
+ F_SUPPLIED, F_FS0, F_FS1, F_FS2, F_FT0, F_FT1, F_FT2, F_LAST_SENSOR_T, F_PREV_DEPTH, F_HAS_PREV_DEPTH,
+ F_MAX_DEPTH, F_SPIKE_UNTIL, F_PHASE_ERR, F_TANK_MIN) = range(26)
+N_FLOAT = 26
+# constants (float64)
+(C_DT, C_PHYS_DT, C_SUBSTEPS, C_LAM0, C_LAM1, C_LAM2, C_D0, C_D1, C_D2, C_KC0, C_KC1, C_KC2, C_HH, C_UPPER, C_EPS,
+ C_KV_FROM, C_KV_TO, C_KV_T0, C_KV_RAMP, C_WEIGHT, C_NEEDLE_L, C_ZONE2, C_MOUNTED, C_PENETRATE, C_FORCE_LIMIT,
+ C_SPIKE_N, C_SPIKE_AT, C_SPIKE_S, C_PENDING_T, C_LOG_EVERY, C_PROX_EVERY, C_MOVING, C_N_TRAJ, C_EN0, C_EN1, C_EN2) = range(36)
+N_CONST = 36
+# tissue layer columns
+L_TOP, L_BOTTOM, L_FRICTION, L_VISCOUS, L_CUTTING, L_K1, L_K2, L_PUNCTURE, L_LATERAL = range(9)
+N_LAYER_COLS = 9
+# why the kernel stopped (before running that period)
+STOP_LIMIT, STOP_EVENT, STOP_TICK, STOP_MOVE_END, STOP_FORCE = 0, 1, 2, 3, 4
+
+
+def _libmujoco_path() -> str:
+    import mujoco
+
+    here = os.path.dirname(mujoco.__file__)
+    return os.path.join(here, next(f for f in sorted(os.listdir(here)) if f.startswith("libmujoco.")))
+
+
+# MuJoCo's C API by symbol: the library the Python bindings load, made visible to numba
+llvm.load_library_permanently(_libmujoco_path())
+mj_step = types.ExternalFunction("mj_step", types.void(types.voidptr, types.voidptr))
+
+
+@intrinsic
+def as_pointer(typingctx, addr):
+    """An integer address (MjModel._address, MjData._address) as a void pointer."""
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], cgutils.voidptr_t)
+
+    return types.voidptr(types.uintp), codegen
+
+
+@numba.njit(cache=True)
+def quiet_steps(model_addr, data_addr, n_max, ist, fst, c, pos, dirs, yaw, pitch, noise, layers, punct_out,
+                ctrl, tip_xpos, needle_xipos, xfrc):
+    model_ptr, data_ptr = as_pointer(model_addr), as_pointer(data_addr)
+    dt = c[C_DT]
+    n_layers = layers.shape[0]
+    n_traj = int(c[C_N_TRAJ])
+    log_every = int(c[C_LOG_EVERY])
+    prox_every = int(c[C_PROX_EVERY])
+    n_noise = noise.shape[0]
+    ist[I_STOP] = STOP_LIMIT
+    ist[I_N_NEW_PUNCT] = 0
+    for j in range(n_max):
+        t = fst[F_T]
+        k = ist[I_K]
+        ti = ist[I_TI]
+        # periods that need Python: stop before them
+        if c[C_PENDING_T] <= t + 1e-12:
+            ist[I_STOP] = STOP_EVENT
+            return j
+        if k % log_every == 0 or (prox_every > 0 and k % prox_every == 0):
+            ist[I_STOP] = STOP_TICK
+            return j
+        if c[C_MOVING] != 0.0 and ti + 1 >= n_traj:
+            ist[I_STOP] = STOP_MOVE_END
+            return j
+        nzi = k % n_noise
+        f0 = fst[F_FT0] + noise[nzi, 0]
+        f1 = fst[F_FT1] + noise[nzi, 1]
+        f2 = fst[F_FT2] + noise[nzi, 2] - c[C_WEIGHT]
+        if c[C_MOUNTED] != 0.0 and c[C_PENETRATE] != 0.0:
+            if np.sqrt(f0 * f0 + f1 * f1 + f2 * f2) > c[C_FORCE_LIMIT]:
+                ist[I_STOP] = STOP_FORCE
+                return j
+        # trajectory generator
+        i = ti if ti < n_traj else n_traj - 1
+        xd0, xd1, xd2 = pos[i, 0], pos[i, 1], pos[i, 2]
+        ux, uy, uz = dirs[i, 0], dirs[i, 1], dirs[i, 2]
+        ist[I_TI] = ti + 1
+        # sensor
+        fst[F_FS0], fst[F_FS1], fst[F_FS2] = f0, f1, f2
+        fst[F_LAST_SENSOR_T] = t
+        # stiffness (AdmittanceLoop._kv_now)
+        kv_ramp = c[C_KV_RAMP]
+        if kv_ramp <= 0 or t >= c[C_KV_T0] + kv_ramp:
+            kv = c[C_KV_TO]
+        else:
+            kv = c[C_KV_FROM] + (c[C_KV_TO] - c[C_KV_FROM]) * (t - c[C_KV_T0]) / kv_ramp
+        # admittance with tank (admittance.step3 and tank.tank_step)
+        h = dt
+        hh = c[C_HH]
+        lam0, lam1, lam2 = c[C_LAM0], c[C_LAM1], c[C_LAM2]
+        d0, d1, d2 = c[C_D0], c[C_D1], c[C_D2]
+        e0, e1, e2 = fst[F_E0], fst[F_E1], fst[F_E2]
+        v0, v1, v2 = fst[F_V0], fst[F_V1], fst[F_V2]
+        k0, k1, k2 = c[C_KC0] + kv, c[C_KC1] + kv, c[C_KC2] + kv
+        v0m = (2.0 * lam0 * v0 + h * (f0 - k0 * e0)) / (2.0 * lam0 + h * d0 + hh * k0)
+        v1m = (2.0 * lam1 * v1 + h * (f1 - k1 * e1)) / (2.0 * lam1 + h * d1 + hh * k1)
+        v2m = (2.0 * lam2 * v2 + h * (f2 - k2 * e2)) / (2.0 * lam2 + h * d2 + hh * k2)
+        w0 = -kv * (e0 + 0.5 * h * v0m)
+        w1 = -kv * (e1 + 0.5 * h * v1m)
+        w2 = -kv * (e2 + 0.5 * h * v2m)
+        paid = h * (w0 * v0m + w1 * v1m + w2 * v2m)
+        energy = fst[F_TANK_E]
+        if not (energy > c[C_EPS] and energy - paid > c[C_EPS]):
+            k0, k1, k2 = c[C_KC0], c[C_KC1], c[C_KC2]
+            v0m = (2.0 * lam0 * v0 + h * (f0 - k0 * e0)) / (2.0 * lam0 + h * d0 + hh * k0)
+            v1m = (2.0 * lam1 * v1 + h * (f1 - k1 * e1)) / (2.0 * lam1 + h * d1 + hh * k1)
+            v2m = (2.0 * lam2 * v2 + h * (f2 - k2 * e2)) / (2.0 * lam2 + h * d2 + hh * k2)
+            paid = 0.0
+        dissipated = h * (d0 * v0m * v0m + d1 * v1m * v1m + d2 * v2m * v2m)
+        supplied = h * (f0 * v0m + f1 * v1m + f2 * v2m)
+        e0n, e1n, e2n = e0 + h * v0m, e1 + h * v1m, e2 + h * v2m
+        fst[F_E0], fst[F_E1], fst[F_E2] = e0n, e1n, e2n
+        fst[F_V0], fst[F_V1], fst[F_V2] = 2.0 * v0m - v0, 2.0 * v1m - v1, 2.0 * v2m - v2
+        sd = fst[F_TANK_SIGMA] * dissipated
+        energy = energy + sd - paid
+        fst[F_TANK_E] = energy
+        fst[F_TANK_SIGMA] = 1.0 if energy <= c[C_UPPER] else 0.0
+        fst[F_TANK_STORED] = fst[F_TANK_STORED] + sd
+        fst[F_TANK_DISS] = fst[F_TANK_DISS] + dissipated
+        fst[F_TANK_PAID] = fst[F_TANK_PAID] + paid
+        fst[F_SUPPLIED] = fst[F_SUPPLIED] + supplied
+        # x_ref = x_d + e; joints (AdmittanceLoop._set_joints)
+        xr0, xr1, xr2 = xd0 + e0n, xd1 + e1n, xd2 + e2n
+        L = c[C_NEEDLE_L]
+        ctrl[0] = xr0 - L * ux
+        ctrl[1] = xr1 - L * uy
+        ctrl[2] = xr2 - L * uz
+        ctrl[3] = yaw[j]
+        ctrl[4] = pitch[j]
+        # physics
+        for _ in range(int(c[C_SUBSTEPS])):
+            mj_step(model_ptr, data_ptr)
+            t = t + c[C_PHYS_DT]
+        t0 = fst[F_T]
+        fst[F_T] = t
+        tp0, tp1, tp2 = tip_xpos[0], tip_xpos[1], tip_xpos[2]
+        # tissue (tissue.axial_force, tissue.lateral_stiffness)
+        if c[C_MOUNTED] != 0.0:
+            dx, dy, dz = tp0 - c[C_EN0], tp1 - c[C_EN1], tp2 - c[C_EN2]
+            depth = dx * ux + dy * uy + dz * uz
+            lx, ly, lz = dx - depth * ux, dy - depth * uy, dz - depth * uz
+            n = ist[I_N_PUNCT]
+            if lx * lx + ly * ly + lz * lz > c[C_ZONE2] and n == 0:
+                depth = -1.0
+            if fst[F_HAS_PREV_DEPTH] != 0.0:
+                speed = (depth - fst[F_PREV_DEPTH]) / dt
+            else:
+                speed = 0.0
+            fst[F_PREV_DEPTH] = depth
+            fst[F_HAS_PREV_DEPTH] = 1.0
+            fa = 0.0
+            max_depth = fst[F_MAX_DEPTH]
+            if n:
+                sgn = 1.0 if speed > 0 else (-1.0 if speed < 0 else 0.0)
+                for li in range(n):
+                    bottom = layers[li, L_BOTTOM]
+                    inside = (depth if depth < bottom else bottom) - layers[li, L_TOP]
+                    if inside > 0:
+                        fa -= sgn * layers[li, L_FRICTION] * inside + layers[li, L_VISCOUS] * inside * speed
+            if n > 0 and speed > 0 and depth >= max_depth - 1e-5:
+                if depth < 0:
+                    at = -1
+                else:
+                    at = -1
+                    for li in range(n_layers):  # bisect_right(tops, depth) - 1
+                        if layers[li, L_TOP] <= depth:
+                            at = li
+                    if at > n_layers - 1:
+                        at = n_layers - 1
+                li = at if at < n - 1 else n - 1
+                if li >= 0:
+                    fa -= layers[li, L_CUTTING]
+            if n < n_layers:
+                dd = depth - layers[n, L_TOP]
+                if dd > 0:
+                    fs = layers[n, L_K1] * dd + layers[n, L_K2] * dd * dd
+                    if fs >= layers[n, L_PUNCTURE]:
+                        m_ = ist[I_N_NEW_PUNCT]
+                        punct_out[m_, 0] = t0
+                        punct_out[m_, 1] = n
+                        punct_out[m_, 2] = depth
+                        ist[I_N_NEW_PUNCT] = m_ + 1
+                        n = n + 1
+                        ist[I_N_PUNCT] = n
+                    else:
+                        fa -= fs
+            if depth > max_depth:
+                fst[F_MAX_DEPTH] = depth
+            kl = 0.0
+            if n and depth > 0:
+                for li in range(n):
+                    top = layers[li, L_TOP]
+                    ins = (depth if depth < layers[li, L_BOTTOM] else layers[li, L_BOTTOM]) - top
+                    kl += layers[li, L_LATERAL] * (ins if ins > 0.0 else 0.0) / 0.01
+            fl0, fl1, fl2 = -kl * lx, -kl * ly, -kl * lz
+            if c[C_SPIKE_N] != 0.0 and fst[F_SPIKE_UNTIL] < 0 and c[C_PENETRATE] != 0.0 and depth >= c[C_SPIKE_AT]:
+                fst[F_SPIKE_UNTIL] = t0 + c[C_SPIKE_S]
+            if fst[F_SPIKE_UNTIL] > t0:
+                fa -= c[C_SPIKE_N]
+            ft0, ft1, ft2 = fa * ux + fl0, fa * uy + fl1, fa * uz + fl2
+            fst[F_FT0], fst[F_FT1], fst[F_FT2] = ft0, ft1, ft2
+            # Physics.force_at_site_fn
+            p0, p1, p2 = tp0 - needle_xipos[0], tp1 - needle_xipos[1], tp2 - needle_xipos[2]
+            xfrc[0] = ft0
+            xfrc[1] = ft1
+            xfrc[2] = ft2
+            xfrc[3] = p1 * ft2 - p2 * ft1
+            xfrc[4] = p2 * ft0 - p0 * ft2
+            xfrc[5] = p0 * ft1 - p1 * ft0
+        # tracking error in this phase, tank minimum
+        ex, ey, ez = tp0 - xd0, tp1 - xd1, tp2 - xd2
+        e_track = np.sqrt(ex * ex + ey * ey + ez * ez)
+        if e_track > fst[F_PHASE_ERR]:
+            fst[F_PHASE_ERR] = e_track
+        if energy < fst[F_TANK_MIN]:
+            fst[F_TANK_MIN] = energy
+        ist[I_K] = k + 1
+    return n_max
+
+
+def compiled():
+    """The compiled kernel (numba compiles it on first use, then loads it from its cache)."""
+    return quiet_steps
+
+
+def warm_up() -> float:
+    """Load (or, the first time, compile) the kernel now rather than in the first period;
+    returns the seconds it took. Called before timed runs."""
+    import time
+
+    from execute.loop import LOG_EVERY
+
+    t0 = time.perf_counter()
+    z = np.zeros
+    quiet_steps(0, 0, 0, z(N_INT, np.int64), z(N_FLOAT), z(N_CONST), z((1, 3)), z((1, 3)), z(LOG_EVERY), z(LOG_EVERY),
+                z((1, 3)), z((1, N_LAYER_COLS)), z((LOG_EVERY, 3)), z(5), z(3), z(3), z(6))
+    return time.perf_counter() - t0

@@ -1,0 +1,64 @@
+"""The compiled quiet periods (execute/kernel.py) change no number: runs with the kernel on and
+off give the same signals, events, execution.json and MCAP messages, digit for digit."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from execute.mcaplog import McapLog, read_messages
+
+ROOT = Path(__file__).resolve().parents[2]
+PHANTOM = ROOT / "datasets" / "phantoms" / "kidney_box_t1"
+PLAN = ROOT / "tests" / "data" / "phantom_plans" / "kidney_box_t1_good.json"
+
+
+def _messages(path: Path) -> str:
+    return json.dumps(list(read_messages(path)))
+
+
+def _thesis(tmp_path: Path, compiled: bool):
+    from execute.loop import register_channels
+    from execute.reproduce import run_thesis_admittance
+
+    path = tmp_path / f"thesis_{compiled}.mcap"
+    mlog = McapLog.open(path)
+    register_channels(mlog)
+    loop = run_thesis_admittance(mlog=mlog, compiled=compiled)
+    mlog.close()
+    return loop, _messages(path)
+
+
+def test_thesis_admittance_same_with_and_without_the_kernel(tmp_path):
+    fast, fast_msgs = _thesis(tmp_path, True)
+    ref, ref_msgs = _thesis(tmp_path, False)
+    assert ref.n_compiled == 0
+    assert fast.n_compiled > 0.8 * fast.k  # the kernel ran most periods (the test is not vacuous)
+    assert fast.k == ref.k and fast.t == ref.t
+    for key in ref.rec:
+        assert json.dumps(fast.rec[key]) == json.dumps(ref.rec[key]), key
+    assert fast.events == ref.events and fast.tips == ref.tips and fast.punctures == ref.punctures
+    assert fast.tank == ref.tank and fast.supplied_j == ref.supplied_j and fast.tank_min == ref.tank_min
+    assert fast.phase_err == ref.phase_err and fast.adm == ref.adm and fast.tstate == ref.tstate
+    assert fast.punctures  # the run crossed tissue layers inside the kernel's periods too
+    assert fast_msgs == ref_msgs
+
+
+@pytest.mark.skipif(not (PHANTOM / "case.yaml").exists(), reason="kidney_box_t1 phantom not generated")
+@pytest.mark.parametrize("scenario", ["nominal", "force-spike"])
+def test_plan_execution_same_with_and_without_the_kernel(tmp_path, scenario):
+    from execute.runner import execute_plan
+
+    out = {}
+    for compiled in (True, False):
+        d = tmp_path / str(compiled)
+        d.mkdir()
+        res = execute_plan(PLAN, PHANTOM, d, scenario=scenario, compiled=compiled)
+        ex = json.loads((d / "execution.json").read_text())
+        ex.pop("wall_time_s")
+        out[compiled] = (ex, _messages(d / "run.mcap"), res)
+    assert out[True][0] == out[False][0]
+    assert out[True][1] == out[False][1]
+    assert out[True][0]["final_state"] in ("done", "exception")
