@@ -1,10 +1,11 @@
 """Compiled quiet periods of the admittance loop (numba), bit-identical to ``AdmittanceLoop.step``.
 
-Most control periods of a run change nothing the supervisor sees: no event is due, no sample
-is logged, no proximity query, no monitor fires. :func:`quiet_steps` runs such periods in
-compiled code, calling MuJoCo's C ``mj_step`` directly, and stops *before* the first period
-that needs Python (a due event, a log or proximity tick, the end of the move, a force above
-the limit); the caller then runs that period with ``AdmittanceLoop.step``. The arithmetic is
+Most control periods of a run change nothing the supervisor sees: no event is due, no
+proximity query, no monitor fires. :func:`quiet_steps` runs such periods in compiled code,
+calling MuJoCo's C ``mj_step`` directly, keeps the values of each period that is logged
+(100 Hz) for the caller to record and log afterwards, in order, and stops *before* the first
+period that needs Python (a due event, a proximity tick, the end of the move, a force above
+the limit, full buffers); the caller then runs that period with ``AdmittanceLoop.step``. The arithmetic is
 the Python step's, written in the same order (no fast-math, so no reassociation or fused
 multiply-add), which tests/execute/test_kernel.py checks digit for digit against runs with
 the kernel off. Wrist angles come precomputed from Python (``math.hypot`` is CPython's own).
@@ -30,8 +31,8 @@ from numba.extending import intrinsic
 log = logging.getLogger(__name__)
 
 # integer state (int64): what the kernel reads and advances
-I_K, I_TI, I_N_PUNCT, I_N_NEW_PUNCT, I_STOP = 0, 1, 2, 3, 4
-N_INT = 5
+I_K, I_TI, I_N_PUNCT, I_N_NEW_PUNCT, I_STOP, I_N_REC = 0, 1, 2, 3, 4, 5
+N_INT = 6
 # float state (float64)
 (F_T, F_E0, F_E1, F_E2, F_V0, F_V1, F_V2, F_TANK_E, F_TANK_SIGMA, F_TANK_STORED, F_TANK_DISS, F_TANK_PAID,
  F_SUPPLIED, F_FS0, F_FS1, F_FS2, F_FT0, F_FT1, F_FT2, F_LAST_SENSOR_T, F_PREV_DEPTH, F_HAS_PREV_DEPTH,
@@ -40,13 +41,19 @@ N_FLOAT = 26
 # constants (float64)
 (C_DT, C_PHYS_DT, C_SUBSTEPS, C_LAM0, C_LAM1, C_LAM2, C_D0, C_D1, C_D2, C_KC0, C_KC1, C_KC2, C_HH, C_UPPER, C_EPS,
  C_KV_FROM, C_KV_TO, C_KV_T0, C_KV_RAMP, C_WEIGHT, C_NEEDLE_L, C_ZONE2, C_MOUNTED, C_PENETRATE, C_FORCE_LIMIT,
- C_SPIKE_N, C_SPIKE_AT, C_SPIKE_S, C_PENDING_T, C_LOG_EVERY, C_PROX_EVERY, C_MOVING, C_N_TRAJ, C_EN0, C_EN1, C_EN2) = range(36)
-N_CONST = 36
+ C_SPIKE_N, C_SPIKE_AT, C_SPIKE_S, C_PENDING_T, C_LOG_EVERY, C_PROX_EVERY, C_MOVING, C_N_TRAJ, C_EN0, C_EN1, C_EN2,
+ C_QADR0, C_QADR1, C_QADR2) = range(39)
+N_CONST = 39
+# one logged sample per row (the values AdmittanceLoop._record reads at the end of its period)
+(R_T, R_T_AFTER, R_K, R_ROW, R_XD0, R_XD1, R_XD2, R_XR0, R_XR1, R_XR2, R_TIP0, R_TIP1, R_TIP2, R_KV, R_ENERGY, R_SIGMA,
+ R_W0, R_W1, R_W2, R_APPLIED, R_FS0, R_FS1, R_FS2, R_TQ0, R_TQ1, R_TQ2, R_LAST_SENSOR_T, R_N_PUNCT, R_PREV_DEPTH,
+ R_HAS_PREV_DEPTH, R_Q0, R_Q1, R_Q2) = range(33)
+N_REC_COLS = 33
 # tissue layer columns
 L_TOP, L_BOTTOM, L_FRICTION, L_VISCOUS, L_CUTTING, L_K1, L_K2, L_PUNCTURE, L_LATERAL = range(9)
 N_LAYER_COLS = 9
 # why the kernel stopped (before running that period)
-STOP_LIMIT, STOP_EVENT, STOP_TICK, STOP_MOVE_END, STOP_FORCE = 0, 1, 2, 3, 4
+STOP_LIMIT, STOP_EVENT, STOP_TICK, STOP_MOVE_END, STOP_FORCE, STOP_RECORDS = 0, 1, 2, 3, 4, 5
 
 
 def _libmujoco_path() -> str:
@@ -72,8 +79,8 @@ def as_pointer(typingctx, addr):
 
 
 @numba.njit(cache=True)
-def quiet_steps(model_addr, data_addr, n_max, ist, fst, c, pos, dirs, yaw, pitch, noise, layers, punct_out,
-                ctrl, tip_xpos, needle_xipos, xfrc):
+def quiet_steps(model_addr, data_addr, n_max, ist, fst, c, pos, dirs, yaw, pitch, noise, layers, punct_out, rec_out,
+                ctrl, tip_xpos, needle_xipos, xfrc, ft_xpos, qpos):
     model_ptr, data_ptr = as_pointer(model_addr), as_pointer(data_addr)
     dt = c[C_DT]
     n_layers = layers.shape[0]
@@ -83,6 +90,9 @@ def quiet_steps(model_addr, data_addr, n_max, ist, fst, c, pos, dirs, yaw, pitch
     n_noise = noise.shape[0]
     ist[I_STOP] = STOP_LIMIT
     ist[I_N_NEW_PUNCT] = 0
+    ist[I_N_REC] = 0
+    rec_cap = rec_out.shape[0]
+    punct_cap = punct_out.shape[0]
     for j in range(n_max):
         t = fst[F_T]
         k = ist[I_K]
@@ -91,8 +101,14 @@ def quiet_steps(model_addr, data_addr, n_max, ist, fst, c, pos, dirs, yaw, pitch
         if c[C_PENDING_T] <= t + 1e-12:
             ist[I_STOP] = STOP_EVENT
             return j
-        if k % log_every == 0 or (prox_every > 0 and k % prox_every == 0):
+        if prox_every > 0 and k % prox_every == 0:
             ist[I_STOP] = STOP_TICK
+            return j
+        if k % log_every == 0 and ist[I_N_REC] == rec_cap:
+            ist[I_STOP] = STOP_RECORDS
+            return j
+        if ist[I_N_NEW_PUNCT] == punct_cap:
+            ist[I_STOP] = STOP_RECORDS
             return j
         if c[C_MOVING] != 0.0 and ti + 1 >= n_traj:
             ist[I_STOP] = STOP_MOVE_END
@@ -135,12 +151,15 @@ def quiet_steps(model_addr, data_addr, n_max, ist, fst, c, pos, dirs, yaw, pitch
         w2 = -kv * (e2 + 0.5 * h * v2m)
         paid = h * (w0 * v0m + w1 * v1m + w2 * v2m)
         energy = fst[F_TANK_E]
+        applied = 1.0
         if not (energy > c[C_EPS] and energy - paid > c[C_EPS]):
             k0, k1, k2 = c[C_KC0], c[C_KC1], c[C_KC2]
             v0m = (2.0 * lam0 * v0 + h * (f0 - k0 * e0)) / (2.0 * lam0 + h * d0 + hh * k0)
             v1m = (2.0 * lam1 * v1 + h * (f1 - k1 * e1)) / (2.0 * lam1 + h * d1 + hh * k1)
             v2m = (2.0 * lam2 * v2 + h * (f2 - k2 * e2)) / (2.0 * lam2 + h * d2 + hh * k2)
+            w0 = w1 = w2 = 0.0
             paid = 0.0
+            applied = 0.0
         dissipated = h * (d0 * v0m * v0m + d1 * v1m * v1m + d2 * v2m * v2m)
         supplied = h * (f0 * v0m + f1 * v1m + f2 * v2m)
         e0n, e1n, e2n = e0 + h * v0m, e1 + h * v1m, e2 + h * v2m
@@ -160,8 +179,8 @@ def quiet_steps(model_addr, data_addr, n_max, ist, fst, c, pos, dirs, yaw, pitch
         ctrl[0] = xr0 - L * ux
         ctrl[1] = xr1 - L * uy
         ctrl[2] = xr2 - L * uz
-        ctrl[3] = yaw[j]
-        ctrl[4] = pitch[j]
+        ctrl[3] = yaw[i]
+        ctrl[4] = pitch[i]
         # physics
         for _ in range(int(c[C_SUBSTEPS])):
             mj_step(model_ptr, data_ptr)
@@ -249,6 +268,24 @@ def quiet_steps(model_addr, data_addr, n_max, ist, fst, c, pos, dirs, yaw, pitch
             fst[F_PHASE_ERR] = e_track
         if energy < fst[F_TANK_MIN]:
             fst[F_TANK_MIN] = energy
+        if k % log_every == 0:  # the sample AdmittanceLoop._record takes of this period
+            r = ist[I_N_REC]
+            rec_out[r, R_T], rec_out[r, R_T_AFTER], rec_out[r, R_K], rec_out[r, R_ROW] = t0, t, k, i
+            rec_out[r, R_XD0], rec_out[r, R_XD1], rec_out[r, R_XD2] = xd0, xd1, xd2
+            rec_out[r, R_XR0], rec_out[r, R_XR1], rec_out[r, R_XR2] = xr0, xr1, xr2
+            rec_out[r, R_TIP0], rec_out[r, R_TIP1], rec_out[r, R_TIP2] = tp0, tp1, tp2
+            rec_out[r, R_KV], rec_out[r, R_ENERGY], rec_out[r, R_SIGMA] = kv, energy, fst[F_TANK_SIGMA]
+            rec_out[r, R_W0], rec_out[r, R_W1], rec_out[r, R_W2], rec_out[r, R_APPLIED] = w0, w1, w2, applied
+            rec_out[r, R_FS0], rec_out[r, R_FS1], rec_out[r, R_FS2] = f0, f1, f2
+            r0, r1, r2 = tp0 - ft_xpos[0], tp1 - ft_xpos[1], tp2 - ft_xpos[2]  # AdmittanceLoop._sensor_torque
+            g0, g1, g2 = fst[F_FT0], fst[F_FT1], fst[F_FT2]
+            rec_out[r, R_TQ0], rec_out[r, R_TQ1], rec_out[r, R_TQ2] = r1 * g2 - r2 * g1, r2 * g0 - r0 * g2, r0 * g1 - r1 * g0
+            rec_out[r, R_LAST_SENSOR_T], rec_out[r, R_N_PUNCT] = fst[F_LAST_SENSOR_T], ist[I_N_PUNCT]
+            rec_out[r, R_PREV_DEPTH], rec_out[r, R_HAS_PREV_DEPTH] = fst[F_PREV_DEPTH], fst[F_HAS_PREV_DEPTH]
+            rec_out[r, R_Q0] = qpos[int(c[C_QADR0])]
+            rec_out[r, R_Q1] = qpos[int(c[C_QADR1])]
+            rec_out[r, R_Q2] = qpos[int(c[C_QADR2])]
+            ist[I_N_REC] = r + 1
         ist[I_K] = k + 1
     return n_max
 
@@ -263,10 +300,8 @@ def warm_up() -> float:
     returns the seconds it took. Called before timed runs."""
     import time
 
-    from execute.loop import LOG_EVERY
-
     t0 = time.perf_counter()
     z = np.zeros
-    quiet_steps(0, 0, 0, z(N_INT, np.int64), z(N_FLOAT), z(N_CONST), z((1, 3)), z((1, 3)), z(LOG_EVERY), z(LOG_EVERY),
-                z((1, 3)), z((1, N_LAYER_COLS)), z((LOG_EVERY, 3)), z(5), z(3), z(3), z(6))
+    quiet_steps(0, 0, 0, z(N_INT, np.int64), z(N_FLOAT), z(N_CONST), z((1, 3)), z((1, 3)), z(1), z(1),
+                z((1, 3)), z((1, N_LAYER_COLS)), z((1, 3)), z((1, N_REC_COLS)), z(5), z(3), z(3), z(6), z(3), z(5))
     return time.perf_counter() - t0

@@ -550,38 +550,44 @@ class AdmittanceLoop:
         return depth >= site.tumor_depth_range_m[0]
 
     def _record(self, t, x_d, x_ref, tip, kv, info, st):
-        """Record and log one sample; ``x_d``, ``x_ref``, ``tip`` are lists of floats that the
-        caller does not modify afterwards (stored as they are)."""
+        """Record and log the sample of the period just run; ``x_d``, ``x_ref``, ``tip`` are
+        lists of floats that the caller does not modify afterwards (stored as they are)."""
+        self._sample(t, self.physics.time_ns, x_d, x_ref, tip, kv, self.tank.energy_j, self.tank.sigma, info.w_n, info.applied,
+                     st, self.f_sensor, None, self.last_sensor_t, self.k, self.u_d, self.tstate.n_punctured, self._prev_depth, None)
+
+    def _sample(self, t, t_ns, x_d, x_ref, tip, kv, energy, sigma, w, applied, st, f_sensor, torque, last_sensor_t, k, u_d,
+                n_punctured, prev_depth, macro_q):
+        """One sample into the record and the log, from the values of its period (``torque``
+        and ``macro_q`` None: read from the simulation now)."""
         r = self.rec
         r["t"].append(t)
         r["x_d"].append(x_d)
         r["x_ref"].append(x_ref)
         r["x"].append(tip)
-        r["energy"].append(self.tank.energy_j)
+        r["energy"].append(energy)
         r["kv"].append(kv)
-        r["f"].append(list(self.f_sensor))
+        r["f"].append(list(f_sensor))
         r["state"].append(st)
-        r["applied"].append(info.applied)
+        r["applied"].append(applied)
         if self.mlog:
-            t_ns = self.physics.time_ns
             m = self.mlog
-            m.write("/controller/tank", t_ns, {"energy_j": self.tank.energy_j, "sigma": self.tank.sigma, "w": list(info.w_n), "applied": info.applied, "k_v_n_per_m": kv})
+            m.write("/controller/tank", t_ns, {"energy_j": energy, "sigma": sigma, "w": list(w), "applied": applied, "k_v_n_per_m": kv})
             m.write("/controller/setpoint", t_ns, {"x_d_m": x_d, "x_ref_m": x_ref, "x_m": tip})
-            m.write("/sensor/wrench", t_ns, {"force_n": list(self.f_sensor), "torque_nm": self._sensor_torque(),
-                                             "valid": t - self.last_sensor_t < self.mon.dropout_timeout_s})
-            if self.k % (LOG_EVERY * 4) != 0:
+            m.write("/sensor/wrench", t_ns, {"force_n": list(f_sensor), "torque_nm": self._sensor_torque() if torque is None else torque,
+                                             "valid": t - last_sensor_t < self.mon.dropout_timeout_s})
+            if k % (LOG_EVERY * 4) != 0:
                 return
-            q = quat_from_dir(self.u_d)
+            q = quat_from_dir(u_d)
             pos = {"x": tip[0], "y": tip[1], "z": tip[2]}
             rot = {"w": q[0], "x": q[1], "y": q[2], "z": q[3]}
             m.write("/tool/pose", t_ns, {"timestamp": stamp(t_ns), "frame_id": "robot_base", "pose": {"position": pos, "orientation": rot}})
             m.write("/tf", t_ns, {"timestamp": stamp(t_ns), "parent_frame_id": "robot_base", "child_frame_id": "needle_tip", "translation": pos, "rotation": rot})
-            if self.k % (LOG_EVERY * 10) == 0:
+            if k % (LOG_EVERY * 10) == 0:
                 name, dist = getattr(self, "_last_dist", (None, math.inf))
-                layer = self._current().stack.layers[max(self.tstate.n_punctured - 1, 0)].name if self.tstate.n_punctured else "outside"
+                layer = self._site.stack.layers[max(n_punctured - 1, 0)].name if n_punctured else "outside"
                 m.write("/monitor", t_ns, {"nearest_obstacle": name or "", "distance_m": dist if math.isfinite(dist) else 1e9,
-                                           "kinematics": self._kinematics_status(dist), "layer": layer,
-                                           "depth_m": self._prev_depth if self._prev_depth is not None else 0.0})
+                                           "kinematics": self._kinematics_status(dist, macro_q), "layer": layer,
+                                           "depth_m": prev_depth if prev_depth is not None else 0.0})
 
     def _sensor_torque(self) -> list[float]:
         """Moment at the F/T sensor of the tissue force acting at the tip (N m, robot frame)."""
@@ -589,14 +595,15 @@ class AdmittanceLoop:
         f = self.f_tissue
         return [r[1] * f[2] - r[2] * f[1], r[2] * f[0] - r[0] * f[2], r[0] * f[1] - r[1] * f[0]]
 
-    def _kinematics_status(self, dist: float) -> str:
+    def _kinematics_status(self, dist: float, macro_q=None) -> str:
         """What the thesis's robot visualizer overlays: the macro unit near the end of its travel
-        (out of workspace), the tool near an obstacle (collision risk), or valid."""
+        (out of workspace), the tool near an obstacle (collision risk), or valid. ``macro_q``:
+        the macro joints' positions of the sample (None: now)."""
         m, d = self._model, self._data
-        for name in ("macro_x", "macro_y", "macro_z"):
+        for i, name in enumerate(("macro_x", "macro_y", "macro_z")):
             j = m.joint(name)
             lo, hi = j.range
-            q = float(d.joint(name).qpos[0])
+            q = float(d.joint(name).qpos[0]) if macro_q is None else macro_q[i]
             if q < lo + WORKSPACE_MARGIN_M or q > hi - WORKSPACE_MARGIN_M:
                 return "out_of_workspace"
         return "collision_risk" if math.isfinite(dist) and dist < COLLISION_RISK_M else "valid"
@@ -633,7 +640,6 @@ class AdmittanceLoop:
         if (state in _NOT_QUIET or not self.tank_params.enabled or self.traj is None
                 or (sc.dropout_at_depth_m is not None and self.mounted) or (sc.bend_per_depth and state == "penetrate")):
             return 0
-        n_max = min(n_max, LOG_EVERY - 1)
         kern = self._kernel
         if kern is None:
             try:
@@ -655,25 +661,27 @@ _NOT_QUIET = frozenset(("exception", "teleoperated", "done", "aborted"))
 class _KernelArgs:
     """The compiled kernel's buffers for one loop, and the copy of the loop's state in and out."""
 
+    REC_ROWS = 512  # samples kept per kernel call
+    PUNCT_ROWS = 16
+
     def __init__(self, fn, loop: AdmittanceLoop):
         from execute import kernel as kr
 
         self.fn, self.kr = fn, kr
-        d = loop._data
+        d, m = loop._data, loop._model
         self.ist = np.zeros(kr.N_INT, np.int64)
         self.fst = np.zeros(kr.N_FLOAT)
         self.c = np.zeros(kr.N_CONST)
         self.noise = np.asarray(loop._noise, float)
-        self.yaw = np.zeros(LOG_EVERY)
-        self.pitch = np.zeros(LOG_EVERY)
-        self.punct = np.zeros((LOG_EVERY, 3))
-        self.addr = (loop._model._address, d._address)
+        self.punct = np.zeros((self.PUNCT_ROWS, 3))
+        self.rec = np.zeros((self.REC_ROWS, kr.N_REC_COLS))
+        self.addr = (m._address, d._address)
         needle = d.body("needle")
-        self.views = (d.ctrl, loop._tip_xpos, needle.xipos, needle.xfrc_applied)
+        self.views = (d.ctrl, loop._tip_xpos, needle.xipos, needle.xfrc_applied, loop._ft_xpos, d.qpos)
         self._layers = {}
         lam, dmp, kc, h, hh = loop._adm_consts
         c, K = self.c, kr
-        c[K.C_DT], c[K.C_PHYS_DT], c[K.C_SUBSTEPS] = h, loop._model.opt.timestep, loop._substeps
+        c[K.C_DT], c[K.C_PHYS_DT], c[K.C_SUBSTEPS] = h, m.opt.timestep, loop._substeps
         c[K.C_LAM0:K.C_LAM2 + 1], c[K.C_D0:K.C_D2 + 1], c[K.C_KC0:K.C_KC2 + 1] = lam, dmp, kc
         c[K.C_HH], c[K.C_UPPER], c[K.C_EPS] = hh, loop.tank_params.upper_j, loop.tank_params.epsilon_j
         c[K.C_NEEDLE_L], c[K.C_ZONE2], c[K.C_FORCE_LIMIT] = NEEDLE_LENGTH_M, TISSUE_ZONE_M**2, loop.mon.force_limit_n
@@ -681,73 +689,66 @@ class _KernelArgs:
         c[K.C_SPIKE_N], c[K.C_SPIKE_AT], c[K.C_SPIKE_S] = sc.force_spike_n, sc.force_spike_at_depth_m, sc.force_spike_s
         c[K.C_LOG_EVERY] = LOG_EVERY
         c[K.C_PROX_EVERY] = loop.mon.proximity_every if loop.distance_fn is not None else 0
+        c[K.C_QADR0:K.C_QADR2 + 1] = [m.jnt_qposadr[m.joint(n).id] for n in ("macro_x", "macro_y", "macro_z")]
 
     def layers(self, stack: tis.TissueStack) -> np.ndarray:
-        arr = self._layers.get(id(stack))
-        if arr is None:
+        entry = self._layers.get(id(stack))
+        if entry is None:
             rows = [(top, bottom, fr, vi, lay.cutting_n, lay.k1_n_per_m, lay.k2_n_per_m2, lay.puncture_n, lay.lateral_n_per_m)
                     for (top, bottom, fr, vi), lay in zip(stack.shaft_terms, stack.layers)]
-            arr = np.array(rows, float).reshape(-1, self.kr.N_LAYER_COLS)
-            self._layers[id(stack)] = (stack, arr)  # keep the stack alive while its id is a key
-            return arr
-        return arr[1]
+            entry = self._layers[id(stack)] = (stack, np.array(rows, float).reshape(-1, self.kr.N_LAYER_COLS))  # stack kept alive
+        return entry[1]
+
+    @staticmethod
+    def traj_rows(loop: AdmittanceLoop):
+        """Per row of the current trajectory from the next one on: positions, directions, and the
+        wrist angles _set_joints will command there (its unwrapping, from its current state)."""
+        rows = loop._traj_rows
+        if rows is None:
+            traj = loop.traj
+            dir_rows = [tuple(r) for r in loop.traj_dirs.tolist()]
+            n = len(dir_rows)
+            yaw, pitch = np.zeros(n), np.zeros(n)
+            last_u, last_yaw, last_pitch = loop._last_u, loop._last_yaw, loop._last_pitch
+            for i in range(min(loop.ti, n - 1), n):
+                u = dir_rows[i]
+                if u != last_u:
+                    y, pt = wrist_angles(u)
+                    y = last_yaw + (y - last_yaw + math.pi) % (2 * math.pi) - math.pi
+                    last_yaw, last_pitch, last_u = y, pt, u
+                yaw[i], pitch[i] = last_yaw, last_pitch
+            rows = loop._traj_rows = (np.ascontiguousarray(traj.pos_m, float), np.ascontiguousarray(loop.traj_dirs, float),
+                                      dir_rows, yaw, pitch)
+        return rows
 
     def run(self, loop: AdmittanceLoop, n_max: int, state: str) -> int:
         K, ist, fst, c = self.kr, self.ist, self.fst, self.c
-        traj = loop.traj
-        if loop._traj_rows is None:
-            loop._traj_rows = (np.ascontiguousarray(traj.pos_m, float), np.ascontiguousarray(loop.traj_dirs, float),
-                               [tuple(r) for r in loop.traj_dirs.tolist()])
-        pos, dirs, dir_rows = loop._traj_rows
+        pos, dirs, dir_rows, yaw, pitch = self.traj_rows(loop)
         n_traj = loop._traj_n
-        # wrist angles of the coming periods, as _set_joints would compute them
-        ti = loop.ti
-        last_u, last_yaw, last_pitch = loop._last_u, loop._last_yaw, loop._last_pitch
-        us = []
-        for j in range(n_max):
-            i = ti + j if ti + j < n_traj else n_traj - 1
-            u = dir_rows[i]
-            if u != last_u:
-                yaw, pitch = wrist_angles(u)
-                yaw = last_yaw + (yaw - last_yaw + math.pi) % (2 * math.pi) - math.pi
-                last_yaw, last_pitch, last_u = yaw, pitch, u
-            self.yaw[j], self.pitch[j] = last_yaw, last_pitch
-            us.append((last_yaw, last_pitch, last_u))
         site = loop._site
         ts = loop.tstate
         tank, adm = loop.tank, loop.adm
-        st_key = state
-        ist[K.I_K], ist[K.I_TI], ist[K.I_N_PUNCT] = loop.k, ti, ts.n_punctured
-        fst[K.F_T] = loop._data.time
-        fst[K.F_E0:K.F_E2 + 1] = adm.e_m
-        fst[K.F_V0:K.F_V2 + 1] = adm.v_m_per_s
-        fst[K.F_TANK_E:K.F_TANK_PAID + 1] = tank
-        fst[K.F_SUPPLIED] = loop.supplied_j
-        fst[K.F_FS0:K.F_FS2 + 1] = loop.f_sensor
-        fst[K.F_FT0:K.F_FT2 + 1] = loop.f_tissue
-        fst[K.F_LAST_SENSOR_T] = loop.last_sensor_t
+        ist[K.I_K], ist[K.I_TI], ist[K.I_N_PUNCT] = loop.k, loop.ti, ts.n_punctured
         has_prev = loop._prev_depth is not None
-        fst[K.F_PREV_DEPTH], fst[K.F_HAS_PREV_DEPTH] = (loop._prev_depth if has_prev else 0.0), float(has_prev)
-        fst[K.F_MAX_DEPTH] = ts.max_depth_m
-        fst[K.F_SPIKE_UNTIL] = loop.spike_until
-        fst[K.F_PHASE_ERR] = loop.phase_err.get(st_key, 0.0)
-        fst[K.F_TANK_MIN] = loop.tank_min
-        c[K.C_KV_FROM], c[K.C_KV_TO], c[K.C_KV_T0], c[K.C_KV_RAMP] = loop.kv_from, loop.kv_to, loop.kv_t0, loop.kv_ramp
-        c[K.C_WEIGHT] = NEEDLE_MASS_KG * G if loop.weight_on else 0.0
-        c[K.C_MOUNTED], c[K.C_PENETRATE] = float(loop.mounted), float(state == "penetrate")
-        c[K.C_PENDING_T] = loop.pending[0][0] if loop.pending else math.inf
-        c[K.C_MOVING], c[K.C_N_TRAJ] = float(loop.moving), n_traj
-        c[K.C_EN0:K.C_EN2 + 1] = site.entry_true_m
-        ctrl, tip_xpos, needle_xipos, xfrc = self.views
-        n = self.fn(self.addr[0], self.addr[1], n_max, ist, fst, c, pos, dirs, self.yaw, self.pitch, self.noise,
-                    self.layers(site.stack), self.punct, ctrl, tip_xpos, needle_xipos, xfrc)
+        fst[:K.F_TANK_MIN + 1] = (
+            loop._data.time, *adm.e_m, *adm.v_m_per_s, *tank, loop.supplied_j, *loop.f_sensor, *loop.f_tissue,
+            loop.last_sensor_t, loop._prev_depth if has_prev else 0.0, float(has_prev), ts.max_depth_m, loop.spike_until,
+            loop.phase_err.get(state, 0.0), loop.tank_min)
+        c[K.C_KV_FROM:K.C_EN2 + 1] = (
+            loop.kv_from, loop.kv_to, loop.kv_t0, loop.kv_ramp, NEEDLE_MASS_KG * G if loop.weight_on else 0.0,
+            c[K.C_NEEDLE_L], c[K.C_ZONE2], float(loop.mounted), float(state == "penetrate"), c[K.C_FORCE_LIMIT],
+            c[K.C_SPIKE_N], c[K.C_SPIKE_AT], c[K.C_SPIKE_S], loop.pending[0][0] if loop.pending else math.inf,
+            c[K.C_LOG_EVERY], c[K.C_PROX_EVERY], float(loop.moving), n_traj, *site.entry_true_m.tolist())
+        ctrl, tip_xpos, needle_xipos, xfrc, ft_xpos, qpos = self.views
+        n = self.fn(self.addr[0], self.addr[1], n_max, ist, fst, c, pos, dirs, yaw, pitch, self.noise,
+                    self.layers(site.stack), self.punct, self.rec, ctrl, tip_xpos, needle_xipos, xfrc, ft_xpos, qpos)
         if n == 0:
             return 0
         # the loop's state after n periods
         loop.k, loop.ti = int(ist[K.I_K]), int(ist[K.I_TI])
         i_last = loop.ti - 1 if loop.ti - 1 < n_traj else n_traj - 1
-        loop.x_d, loop.u_d = traj.pos_m[i_last], loop.traj_dirs[i_last]
-        loop._last_yaw, loop._last_pitch, loop._last_u = us[n - 1]
+        loop.x_d, loop.u_d = loop.traj.pos_m[i_last], loop.traj_dirs[i_last]
+        loop._last_yaw, loop._last_pitch, loop._last_u = float(yaw[i_last]), float(pitch[i_last]), dir_rows[i_last]
         f = fst.tolist()
         loop.adm = AdmittanceState((f[K.F_E0], f[K.F_E1], f[K.F_E2]), (f[K.F_V0], f[K.F_V1], f[K.F_V2]))
         loop.tank = TankState(f[K.F_TANK_E], int(f[K.F_TANK_SIGMA]), f[K.F_TANK_STORED], f[K.F_TANK_DISS], f[K.F_TANK_PAID])
@@ -759,16 +760,22 @@ class _KernelArgs:
             loop.f_tissue = [f[K.F_FT0], f[K.F_FT1], f[K.F_FT2]]
             loop._prev_depth = f[K.F_PREV_DEPTH]
             punct = ts.punctures
-            for m in range(int(ist[K.I_N_NEW_PUNCT])):
-                t0, layer, depth = self.punct[m].tolist()
+            for t0, layer, depth in self.punct[:int(ist[K.I_N_NEW_PUNCT])].tolist():
                 loop.punctures.append({"t_s": round(t0, 4), "needle": site.task.index, "layer": site.stack.layers[int(layer)].name,
                                        "depth_m": round(depth, 5)})
                 punct = punct + (depth,)
             loop.tstate = tis.TissueState(int(ist[K.I_N_PUNCT]), f[K.F_MAX_DEPTH], punct)
             loop.spike_until = f[K.F_SPIKE_UNTIL]
-        if f[K.F_PHASE_ERR] > loop.phase_err.get(st_key, 0.0):
-            loop.phase_err[st_key] = f[K.F_PHASE_ERR]
+        if f[K.F_PHASE_ERR] > loop.phase_err.get(state, 0.0):
+            loop.phase_err[state] = f[K.F_PHASE_ERR]
         loop.tank_min = f[K.F_TANK_MIN]
+        # the samples of the logged periods, in order (as AdmittanceLoop._record takes them)
+        traj_dirs = loop.traj_dirs
+        for r in self.rec[:int(ist[K.I_N_REC])].tolist():
+            loop._sample(r[K.R_T], int(round(r[K.R_T_AFTER] * 1e9)), r[K.R_XD0:K.R_XD2 + 1], r[K.R_XR0:K.R_XR2 + 1], r[K.R_TIP0:K.R_TIP2 + 1],
+                         r[K.R_KV], r[K.R_ENERGY], int(r[K.R_SIGMA]), (r[K.R_W0], r[K.R_W1], r[K.R_W2]), bool(r[K.R_APPLIED]), state,
+                         r[K.R_FS0:K.R_FS2 + 1], r[K.R_TQ0:K.R_TQ2 + 1], r[K.R_LAST_SENSOR_T], int(r[K.R_K]), traj_dirs[int(r[K.R_ROW])],
+                         int(r[K.R_N_PUNCT]), r[K.R_PREV_DEPTH] if r[K.R_HAS_PREV_DEPTH] else None, r[K.R_Q0:K.R_Q2 + 1])
         return n
 
 
