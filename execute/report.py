@@ -66,7 +66,8 @@ class Execution(Strict):
     control_rate_hz: float
     physics_substeps: int
     sim_time_s: float
-    wall_time_s: float = Field(description="Not deterministic; blanked in golden files.")
+    wall_time_s: float = Field(description="Wall time of the control loop (setup, figures and the one-off load of the compiled "
+                                           "kernel not included). Not deterministic; blanked in golden files.")
     tracking_error_max_mm: dict[str, float] = Field(description="Max |x - x_d| of the tool per supervisor state (or phase).")
     tank: TankSummary
     energy_balance: EnergyBalance
