@@ -62,3 +62,32 @@ def test_plan_execution_same_with_and_without_the_kernel(tmp_path, scenario):
     assert out[True][0] == out[False][0]
     assert out[True][1] == out[False][1]
     assert out[True][0]["final_state"] in ("done", "exception")
+
+
+def _two_needles(compiled: bool, physics_dt_s: float):
+    from dataclasses import replace
+
+    from execute.constants import CONTROL_DT_S
+    from execute.loop import AdmittanceLoop
+    from execute.reproduce import ADMITTANCE_STIFFNESS, admittance_phantom_site
+    from execute.scene import isur_scene
+    from execute.sim import Physics
+    from execute.trajectory import Limits
+
+    sites = [admittance_phantom_site(entry_m=(0.0, 0.0, 0.05)), admittance_phantom_site(entry_m=(0.03, 0.0, 0.05))]
+    sites[1] = replace(sites[1], task=replace(sites[1].task, index=1))
+    loop = AdmittanceLoop(physics=Physics.from_xml(isur_scene(physics_dt_s), CONTROL_DT_S), needles=sites,
+                          stiffness=ADMITTANCE_STIFFNESS, contact_offset_m=-0.003, limits=Limits(0.05, 0.1), compiled=compiled)
+    loop.run(max_s=150.0)
+    return loop
+
+
+def test_two_needles_with_physics_substeps_same_with_and_without_the_kernel():
+    """Two needles (the chart loops back to the needle change) with two physics steps per
+    control period: the kernel's sub-stepping, needle hand-over and second insertion agree."""
+    fast, ref = _two_needles(True, 5e-4), _two_needles(False, 5e-4)
+    assert fast.physics.substeps == 2 and fast.n_compiled > 0.8 * fast.k
+    assert [e["to"] for e in fast.events].count("stopped") == 2
+    assert fast.events == ref.events and fast.tips == ref.tips and fast.punctures == ref.punctures
+    assert json.dumps(fast.rec) == json.dumps(ref.rec)
+    assert fast.tank == ref.tank and fast.t == ref.t
