@@ -79,11 +79,56 @@ def as_pointer(typingctx, addr):
 
 
 @numba.njit(cache=True)
+def _axial_force(layers, n, depth, speed, max_depth):
+    """tissue.axial_force on a layer table: (force, punctured now); same arithmetic."""
+    n_layers = layers.shape[0]
+    fa = 0.0
+    if n:
+        sgn = 1.0 if speed > 0 else (-1.0 if speed < 0 else 0.0)
+        for li in range(n):
+            bottom = layers[li, L_BOTTOM]
+            inside = (depth if depth < bottom else bottom) - layers[li, L_TOP]
+            if inside > 0:
+                fa -= sgn * layers[li, L_FRICTION] * inside + layers[li, L_VISCOUS] * inside * speed
+    if n > 0 and speed > 0 and depth >= max_depth - 1e-5:
+        at = -1  # TissueStack.layer_at: bisect_right(tops, depth) - 1, -1 above the surface
+        if depth >= 0:
+            for li in range(n_layers):
+                if layers[li, L_TOP] <= depth:
+                    at = li
+        li = at if at < n - 1 else n - 1
+        if li >= 0:
+            fa -= layers[li, L_CUTTING]
+    punctured = False
+    if n < n_layers:
+        dd = depth - layers[n, L_TOP]
+        if dd > 0:
+            fs = layers[n, L_K1] * dd + layers[n, L_K2] * dd * dd
+            if fs >= layers[n, L_PUNCTURE]:
+                punctured = True
+            else:
+                fa -= fs
+    return fa, punctured
+
+
+@numba.njit(cache=True)
+def _lateral_stiffness(layers, n, depth):
+    """tissue.lateral_stiffness on a layer table; same arithmetic."""
+    if n == 0 or depth <= 0:
+        return 0.0
+    k = 0.0
+    for li in range(n):
+        top = layers[li, L_TOP]
+        ins = (depth if depth < layers[li, L_BOTTOM] else layers[li, L_BOTTOM]) - top
+        k += layers[li, L_LATERAL] * (ins if ins > 0.0 else 0.0) / 0.01
+    return k
+
+
+@numba.njit(cache=True)
 def quiet_steps(model_addr, data_addr, n_max, ist, fst, c, pos, dirs, yaw, pitch, noise, layers, punct_out, rec_out,
                 ctrl, tip_xpos, needle_xipos, xfrc, ft_xpos, qpos):
     model_ptr, data_ptr = as_pointer(model_addr), as_pointer(data_addr)
     dt = c[C_DT]
-    n_layers = layers.shape[0]
     n_traj = int(c[C_N_TRAJ])
     log_every = int(c[C_LOG_EVERY])
     prox_every = int(c[C_PROX_EVERY])
@@ -202,50 +247,19 @@ def quiet_steps(model_addr, data_addr, n_max, ist, fst, c, pos, dirs, yaw, pitch
                 speed = 0.0
             fst[F_PREV_DEPTH] = depth
             fst[F_HAS_PREV_DEPTH] = 1.0
-            fa = 0.0
             max_depth = fst[F_MAX_DEPTH]
-            if n:
-                sgn = 1.0 if speed > 0 else (-1.0 if speed < 0 else 0.0)
-                for li in range(n):
-                    bottom = layers[li, L_BOTTOM]
-                    inside = (depth if depth < bottom else bottom) - layers[li, L_TOP]
-                    if inside > 0:
-                        fa -= sgn * layers[li, L_FRICTION] * inside + layers[li, L_VISCOUS] * inside * speed
-            if n > 0 and speed > 0 and depth >= max_depth - 1e-5:
-                if depth < 0:
-                    at = -1
-                else:
-                    at = -1
-                    for li in range(n_layers):  # bisect_right(tops, depth) - 1
-                        if layers[li, L_TOP] <= depth:
-                            at = li
-                    if at > n_layers - 1:
-                        at = n_layers - 1
-                li = at if at < n - 1 else n - 1
-                if li >= 0:
-                    fa -= layers[li, L_CUTTING]
-            if n < n_layers:
-                dd = depth - layers[n, L_TOP]
-                if dd > 0:
-                    fs = layers[n, L_K1] * dd + layers[n, L_K2] * dd * dd
-                    if fs >= layers[n, L_PUNCTURE]:
-                        m_ = ist[I_N_NEW_PUNCT]
-                        punct_out[m_, 0] = t0
-                        punct_out[m_, 1] = n
-                        punct_out[m_, 2] = depth
-                        ist[I_N_NEW_PUNCT] = m_ + 1
-                        n = n + 1
-                        ist[I_N_PUNCT] = n
-                    else:
-                        fa -= fs
+            fa, punctured = _axial_force(layers, n, depth, speed, max_depth)
+            if punctured:
+                m_ = ist[I_N_NEW_PUNCT]
+                punct_out[m_, 0] = t0
+                punct_out[m_, 1] = n
+                punct_out[m_, 2] = depth
+                ist[I_N_NEW_PUNCT] = m_ + 1
+                n = n + 1
+                ist[I_N_PUNCT] = n
             if depth > max_depth:
                 fst[F_MAX_DEPTH] = depth
-            kl = 0.0
-            if n and depth > 0:
-                for li in range(n):
-                    top = layers[li, L_TOP]
-                    ins = (depth if depth < layers[li, L_BOTTOM] else layers[li, L_BOTTOM]) - top
-                    kl += layers[li, L_LATERAL] * (ins if ins > 0.0 else 0.0) / 0.01
+            kl = _lateral_stiffness(layers, n, depth) if n else 0.0
             fl0, fl1, fl2 = -kl * lx, -kl * ly, -kl * lz
             if c[C_SPIKE_N] != 0.0 and fst[F_SPIKE_UNTIL] < 0 and c[C_PENETRATE] != 0.0 and depth >= c[C_SPIKE_AT]:
                 fst[F_SPIKE_UNTIL] = t0 + c[C_SPIKE_S]
@@ -305,3 +319,243 @@ def warm_up() -> float:
     quiet_steps(0, 0, 0, z(N_INT, np.int64), z(N_FLOAT), z(N_CONST), z((1, 3)), z((1, 3)), z(1), z(1),
                 z((1, 3)), z((1, N_LAYER_COLS)), z((1, 3)), z((1, N_REC_COLS)), z(5), z(3), z(3), z(6), z(3), z(5))
     return time.perf_counter() - t0
+
+
+# --- the impedance loop (execute.loop.run_impedance) -----------------------------------------
+mj_jacSite = types.ExternalFunction("mj_jacSite", types.void(types.voidptr, types.voidptr, types.voidptr, types.voidptr, types.intc))
+
+IM_K, IM_N_PUNCT, IM_N_NEW_PUNCT, IM_N_REC, IM_STOP = range(5)
+N_IM_INT = 5
+(IF_T, IF_TANK_E, IF_TANK_SIGMA, IF_TANK_STORED, IF_TANK_DISS, IF_TANK_PAID, IF_ME0, IF_ME1, IF_ME2, IF_MFD0, IF_MFD1, IF_MFD2,
+ IF_MW0, IF_MW1, IF_MW2, IF_HAS_MEM, IF_FT0, IF_FT1, IF_FT2, IF_PREV_DEPTH, IF_HAS_PREV_DEPTH, IF_MAX_DEPTH, IF_SUPPLIED,
+ IF_JOINT_DISS, IF_TANK_MIN, IF_E0, IF_E1, IF_E2) = range(28)
+N_IM_FLOAT = 28
+(IC_DT, IC_PHYS_DT, IC_SUBSTEPS, IC_D0, IC_D1, IC_D2, IC_KC0, IC_KC1, IC_KC2, IC_EPS, IC_UPPER, IC_KS, IC_DS, IC_JOINT_DAMPING,
+ IC_ZX, IC_ZY, IC_ZZ, IC_EN0, IC_EN1, IC_EN2, IC_TIP_ID, IC_LOG_EVERY, IC_N_TRAJ) = range(23)
+N_IM_CONST = 23
+(IR_T, IR_T_AFTER, IR_X0, IR_X1, IR_X2, IR_XD0, IR_XD1, IR_XD2, IR_KV, IR_ENERGY, IR_SIGMA, IR_W0, IR_W1, IR_W2, IR_APPLIED,
+ IR_FM0, IR_FM1, IR_FM2, IR_TQ0, IR_TQ1, IR_TQ2) = range(21)
+N_IM_REC_COLS = 21
+
+
+@numba.njit(cache=True)
+def impedance_steps(model_addr, data_addr, jacp_addr, jacr_addr, ist, fst, c, pos, vel, accel, kv_of_step, noise, layers,
+                    punct_out, rec_out, jac, qvel, qfrc_bias, ctrl, tip_xpos, tip_xmat, needle_xipos, xfrc, ft_xpos):
+    """Periods of run_impedance from ist[IM_K] on, up to the first with a feed-forward term
+    (Lambda(x) is numpy's inverse there), the end of the trajectory, or full buffers."""
+    model_ptr, data_ptr = as_pointer(model_addr), as_pointer(data_addr)
+    jacp_ptr, jacr_ptr = as_pointer(jacp_addr), as_pointer(jacr_addr)
+    dt = c[IC_DT]
+    nv = qvel.shape[0]
+    n_traj = int(c[IC_N_TRAJ])
+    log_every = int(c[IC_LOG_EVERY])
+    tip_id = np.intc(int(c[IC_TIP_ID]))
+    n_noise = noise.shape[0]
+    zx, zy, zz = c[IC_ZX], c[IC_ZY], c[IC_ZZ]
+    ks, ds = c[IC_KS], c[IC_DS]
+    ist[IM_N_NEW_PUNCT] = 0
+    ist[IM_N_REC] = 0
+    tw = np.zeros(6)
+    wr = np.zeros(6)
+    n_done = 0
+    while True:
+        k = ist[IM_K]
+        if k >= n_traj or accel[k]:
+            return n_done
+        if (k % log_every == 0 and ist[IM_N_REC] == rec_out.shape[0]) or ist[IM_N_NEW_PUNCT] == punct_out.shape[0]:
+            return n_done
+        t0 = fst[IF_T]
+        mj_jacSite(model_ptr, data_ptr, jacp_ptr, jacr_ptr, tip_id)
+        for i in range(6):
+            acc = 0.0
+            for j in range(nv):
+                acc += jac[i, j] * qvel[j]
+            tw[i] = acc
+        x0, x1, x2 = tip_xpos[0], tip_xpos[1], tip_xpos[2]
+        xd0, xd1, xd2 = pos[k, 0], pos[k, 1], pos[k, 2]
+        e0, e1, e2 = x0 - xd0, x1 - xd1, x2 - xd2
+        de0, de1, de2 = tw[0] - vel[k, 0], tw[1] - vel[k, 1], tw[2] - vel[k, 2]
+        kv = kv_of_step[k]
+        # impedance.wrench3 (no feed-forward) with tank.tank_step / tank_can_pay
+        kc0, kc1, kc2 = c[IC_KC0], c[IC_KC1], c[IC_KC2]
+        if fst[IF_HAS_MEM] != 0.0:
+            dd0, dd1, dd2 = e0 - fst[IF_ME0], e1 - fst[IF_ME1], e2 - fst[IF_ME2]
+            dissipated = ((fst[IF_MFD0] * dd0 - 0.5 * kc0 * dd0 * dd0) + (fst[IF_MFD1] * dd1 - 0.5 * kc1 * dd1 * dd1)
+                          + (fst[IF_MFD2] * dd2 - 0.5 * kc2 * dd2 * dd2))
+            paid = fst[IF_MW0] * dd0 + fst[IF_MW1] * dd1 + fst[IF_MW2] * dd2
+        else:
+            dissipated = 0.0
+            paid = 0.0
+        sd = fst[IF_TANK_SIGMA] * dissipated
+        energy = fst[IF_TANK_E] + sd - paid
+        fst[IF_TANK_E] = energy
+        fst[IF_TANK_SIGMA] = 1.0 if energy <= c[IC_UPPER] else 0.0
+        fst[IF_TANK_STORED] = fst[IF_TANK_STORED] + sd
+        fst[IF_TANK_DISS] = fst[IF_TANK_DISS] + dissipated
+        fst[IF_TANK_PAID] = fst[IF_TANK_PAID] + paid
+        w0, w1, w2 = -kv * e0, -kv * e1, -kv * e2
+        applied = 1.0
+        cost = 2.0 * dt * (w0 * de0 + w1 * de1 + w2 * de2)
+        if not (energy > c[IC_EPS] and energy - cost > c[IC_EPS]):
+            w0 = w1 = w2 = 0.0
+            applied = 0.0
+        fd0, fd1, fd2 = c[IC_D0] * de0, c[IC_D1] * de1, c[IC_D2] * de2
+        f0 = -fd0 - kc0 * e0 + w0
+        f1 = -fd1 - kc1 * e1 + w1
+        f2 = -fd2 - kc2 * e2 + w2
+        fst[IF_ME0], fst[IF_ME1], fst[IF_ME2] = e0, e1, e2
+        fst[IF_MFD0], fst[IF_MFD1], fst[IF_MFD2] = fd0, fd1, fd2
+        fst[IF_MW0], fst[IF_MW1], fst[IF_MW2] = w0, w1, w2
+        fst[IF_HAS_MEM] = 1.0
+        fst[IF_SUPPLIED] = fst[IF_SUPPLIED] + dt * (fst[IF_FT0] * de0 + fst[IF_FT1] * de1 + fst[IF_FT2] * de2)
+        cx, cy, cz = tip_xmat[2], tip_xmat[5], tip_xmat[8]
+        wr[0], wr[1], wr[2] = f0, f1, f2
+        wr[3] = ks * (cy * zz - cz * zy) - ds * tw[3]
+        wr[4] = ks * (cz * zx - cx * zz) - ds * tw[4]
+        wr[5] = ks * (cx * zy - cy * zx) - ds * tw[5]
+        for j in range(nv):
+            acc = 0.0
+            for i in range(6):
+                acc += jac[i, j] * wr[i]
+            ctrl[j] = acc + qfrc_bias[j]
+        qq = 0.0
+        for j in range(nv):
+            qq += qvel[j] * qvel[j]
+        fst[IF_JOINT_DISS] = fst[IF_JOINT_DISS] + dt * c[IC_JOINT_DAMPING] * qq
+        t = t0
+        for _ in range(int(c[IC_SUBSTEPS])):
+            mj_step(model_ptr, data_ptr)
+            t = t + c[IC_PHYS_DT]
+        fst[IF_T] = t
+        # tissue along the insertion axis (tissue.axial_force, tissue.lateral_stiffness)
+        tp0, tp1, tp2 = tip_xpos[0], tip_xpos[1], tip_xpos[2]
+        dl0, dl1, dl2 = tp0 - c[IC_EN0], tp1 - c[IC_EN1], tp2 - c[IC_EN2]
+        depth = dl0 * zx + dl1 * zy + dl2 * zz
+        if fst[IF_HAS_PREV_DEPTH] != 0.0:
+            speed = (depth - fst[IF_PREV_DEPTH]) / dt
+        else:
+            speed = 0.0
+        fst[IF_PREV_DEPTH] = depth
+        fst[IF_HAS_PREV_DEPTH] = 1.0
+        n = ist[IM_N_PUNCT]
+        max_depth = fst[IF_MAX_DEPTH]
+        fa, punctured = _axial_force(layers, n, depth, speed, max_depth)
+        if punctured:
+            m_ = ist[IM_N_NEW_PUNCT]
+            punct_out[m_, 0] = t0
+            punct_out[m_, 1] = n
+            punct_out[m_, 2] = depth
+            ist[IM_N_NEW_PUNCT] = m_ + 1
+            n = n + 1
+            ist[IM_N_PUNCT] = n
+        if depth > max_depth:
+            fst[IF_MAX_DEPTH] = depth
+        if n:
+            kl = -_lateral_stiffness(layers, n, depth)
+            fl0, fl1, fl2 = kl * (dl0 - depth * zx), kl * (dl1 - depth * zy), kl * (dl2 - depth * zz)
+        else:
+            fl0, fl1, fl2 = 0.0, 0.0, 0.0
+        ft0, ft1, ft2 = fa * zx + fl0, fa * zy + fl1, fa * zz + fl2
+        fst[IF_FT0], fst[IF_FT1], fst[IF_FT2] = ft0, ft1, ft2
+        p0, p1, p2 = tp0 - needle_xipos[0], tp1 - needle_xipos[1], tp2 - needle_xipos[2]
+        xfrc[0] = ft0
+        xfrc[1] = ft1
+        xfrc[2] = ft2
+        xfrc[3] = p1 * ft2 - p2 * ft1
+        xfrc[4] = p2 * ft0 - p0 * ft2
+        xfrc[5] = p0 * ft1 - p1 * ft0
+        if energy < fst[IF_TANK_MIN]:
+            fst[IF_TANK_MIN] = energy
+        if k % log_every == 0:
+            r = ist[IM_N_REC]
+            nzi = k % n_noise
+            rec_out[r, IR_T], rec_out[r, IR_T_AFTER] = t0, t
+            rec_out[r, IR_X0], rec_out[r, IR_X1], rec_out[r, IR_X2] = x0, x1, x2
+            rec_out[r, IR_XD0], rec_out[r, IR_XD1], rec_out[r, IR_XD2] = xd0, xd1, xd2
+            rec_out[r, IR_KV], rec_out[r, IR_ENERGY], rec_out[r, IR_SIGMA] = kv, energy, fst[IF_TANK_SIGMA]
+            rec_out[r, IR_W0], rec_out[r, IR_W1], rec_out[r, IR_W2], rec_out[r, IR_APPLIED] = w0, w1, w2, applied
+            rec_out[r, IR_FM0] = ft0 + noise[nzi, 0]
+            rec_out[r, IR_FM1] = ft1 + noise[nzi, 1]
+            rec_out[r, IR_FM2] = ft2 + noise[nzi, 2]
+            r0, r1, r2 = tp0 - ft_xpos[0], tp1 - ft_xpos[1], tp2 - ft_xpos[2]
+            rec_out[r, IR_TQ0], rec_out[r, IR_TQ1], rec_out[r, IR_TQ2] = r1 * ft2 - r2 * ft1, r2 * ft0 - r0 * ft2, r0 * ft1 - r1 * ft0
+            ist[IM_N_REC] = r + 1
+        fst[IF_E0], fst[IF_E1], fst[IF_E2] = e0, e1, e2
+        ist[IM_K] = k + 1
+        n_done += 1
+
+
+class ImpedanceKernel:
+    """Buffers of :func:`impedance_steps` for one run_impedance call, and the copy of its state."""
+
+    REC_ROWS = 512
+    PUNCT_ROWS = 16
+
+    def __init__(self, physics, traj, kv_of_step, accel_any, noise, stack, entry_m, axis, params, tank_params, ks, ds, joint_damping):
+        from execute.loop import LOG_EVERY
+
+        m, d = physics.model, physics.data
+        self.physics, self.stack = physics, stack
+        self.ist = np.zeros(N_IM_INT, np.int64)
+        self.fst = np.zeros(N_IM_FLOAT)
+        c = self.c = np.zeros(N_IM_CONST)
+        from execute.constants import CONTROL_DT_S
+
+        c[IC_DT], c[IC_PHYS_DT], c[IC_SUBSTEPS] = CONTROL_DT_S, m.opt.timestep, physics.substeps
+        c[IC_D0:IC_D2 + 1], c[IC_KC0:IC_KC2 + 1] = params.damping_n_s_per_m, params.stiffness_c_n_per_m
+        c[IC_EPS], c[IC_UPPER] = tank_params.epsilon_j, tank_params.upper_j
+        c[IC_KS], c[IC_DS], c[IC_JOINT_DAMPING] = ks, ds, joint_damping
+        c[IC_ZX:IC_ZZ + 1] = [float(v) for v in axis]
+        c[IC_EN0:IC_EN2 + 1] = [float(v) for v in entry_m]
+        tip = d.site("tip")
+        c[IC_TIP_ID], c[IC_LOG_EVERY], c[IC_N_TRAJ] = tip.id, LOG_EVERY, traj.n
+        self.pos = np.ascontiguousarray(traj.pos_m, float)
+        self.vel = np.ascontiguousarray(traj.vel_m_per_s, float)
+        self.accel = np.ascontiguousarray(accel_any, np.bool_)
+        self.kv = np.asarray(kv_of_step, float)
+        self.noise = np.ascontiguousarray(noise, float)
+        from execute.loop import _KernelArgs
+
+        self.layers = _KernelArgs.layer_table(stack)
+        self.punct = np.zeros((self.PUNCT_ROWS, 3))
+        self.rec = np.zeros((self.REC_ROWS, N_IM_REC_COLS))
+        self.jac = np.zeros((6, m.nv))
+        needle = d.body("needle")
+        self.args = (m._address, d._address, self.jac.ctypes.data, self.jac[3:].ctypes.data)
+        self.views = (d.qvel, d.qfrc_bias, d.ctrl, tip.xpos, tip.xmat, needle.xipos, needle.xfrc_applied, d.site("ft_sensor").xpos)
+        self.kc0 = params.stiffness_c_n_per_m[0]
+
+    def run(self, k: int, state):
+        """Periods from ``k`` on; (n, state, e of the last period, samples, punctures)."""
+        from execute import tissue as tis
+        from execute.impedance import ImpedanceMemory
+        from execute.tank import TankState
+
+        tank, mem, f_tissue, prev_depth, tstate, supplied, joint_diss, tank_min = state
+        ist, fst = self.ist, self.fst
+        ist[IM_K], ist[IM_N_PUNCT] = k, tstate.n_punctured
+        has_mem = mem.e_m is not None
+        fst[:IF_TANK_MIN + 1] = (
+            self.physics.data.time, *tank, *(mem.e_m if has_mem else (0.0,) * 3), *(mem.damping_force_n if has_mem else (0.0,) * 3),
+            *(mem.wx_t_n if has_mem else (0.0,) * 3), float(has_mem), *f_tissue, prev_depth if prev_depth is not None else 0.0,
+            float(prev_depth is not None), tstate.max_depth_m, supplied, joint_diss, tank_min)
+        n = impedance_steps(*self.args, ist, fst, self.c, self.pos, self.vel, self.accel, self.kv, self.noise, self.layers,
+                            self.punct, self.rec, self.jac, *self.views)
+        if n == 0:
+            return 0, state, None, [], []
+        f = fst.tolist()
+        tank = TankState(f[IF_TANK_E], int(f[IF_TANK_SIGMA]), f[IF_TANK_STORED], f[IF_TANK_DISS], f[IF_TANK_PAID])
+        mem = ImpedanceMemory([f[IF_ME0], f[IF_ME1], f[IF_ME2]], (f[IF_MFD0], f[IF_MFD1], f[IF_MFD2]), (f[IF_MW0], f[IF_MW1], f[IF_MW2]))
+        punct, new = tstate.punctures, []
+        for t0, layer, depth in self.punct[:int(ist[IM_N_NEW_PUNCT])].tolist():
+            new.append({"t_s": round(t0, 4), "layer": self.stack.layers[int(layer)].name, "depth_m": round(depth, 5)})
+            punct = punct + (depth,)
+        tstate = tis.TissueState(int(ist[IM_N_PUNCT]), f[IF_MAX_DEPTH], punct)
+        state = (tank, mem, [f[IF_FT0], f[IF_FT1], f[IF_FT2]], f[IF_PREV_DEPTH] if f[IF_HAS_PREV_DEPTH] else None, tstate,
+                 f[IF_SUPPLIED], f[IF_JOINT_DISS], f[IF_TANK_MIN])
+        samples = []
+        for r in self.rec[:int(ist[IM_N_REC])].tolist():
+            samples.append((r[IR_T], int(round(r[IR_T_AFTER] * 1e9)), r[IR_X0:IR_X2 + 1], r[IR_XD0:IR_XD2 + 1], self.kc0 + r[IR_KV], r[IR_KV],
+                            r[IR_ENERGY], int(r[IR_SIGMA]), (r[IR_W0], r[IR_W1], r[IR_W2]), bool(r[IR_APPLIED]), r[IR_FM0:IR_FM2 + 1],
+                            r[IR_TQ0:IR_TQ2 + 1]))
+        return n, state, [f[IF_E0], f[IF_E1], f[IF_E2]], samples, new

@@ -691,12 +691,19 @@ class _KernelArgs:
         c[K.C_PROX_EVERY] = loop.mon.proximity_every if loop.distance_fn is not None else 0
         c[K.C_QADR0:K.C_QADR2 + 1] = [m.jnt_qposadr[m.joint(n).id] for n in ("macro_x", "macro_y", "macro_z")]
 
+    @staticmethod
+    def layer_table(stack: tis.TissueStack) -> np.ndarray:
+        """The kernels' layer rows (execute/kernel.py L_* columns) of a tissue stack."""
+        from execute import kernel as kr
+
+        rows = [(top, bottom, fr, vi, lay.cutting_n, lay.k1_n_per_m, lay.k2_n_per_m2, lay.puncture_n, lay.lateral_n_per_m)
+                for (top, bottom, fr, vi), lay in zip(stack.shaft_terms, stack.layers)]
+        return np.array(rows, float).reshape(-1, kr.N_LAYER_COLS)
+
     def layers(self, stack: tis.TissueStack) -> np.ndarray:
         entry = self._layers.get(id(stack))
         if entry is None:
-            rows = [(top, bottom, fr, vi, lay.cutting_n, lay.k1_n_per_m, lay.k2_n_per_m2, lay.puncture_n, lay.lateral_n_per_m)
-                    for (top, bottom, fr, vi), lay in zip(stack.shaft_terms, stack.layers)]
-            entry = self._layers[id(stack)] = (stack, np.array(rows, float).reshape(-1, self.kr.N_LAYER_COLS))  # stack kept alive
+            entry = self._layers[id(stack)] = (stack, self.layer_table(stack))  # the stack kept alive while its id is a key
         return entry[1]
 
     @staticmethod
@@ -796,6 +803,7 @@ class ImpedanceRun:
     joint_dissipated_j: float = 0.0  # by the arm's own joint damping (not seen by the tank)
     e_end_m: tuple = (0.0, 0.0, 0.0)
     k_steps: int = 0
+    n_compiled: int = 0  # periods run by the compiled kernel
 
 
 def solve_ik(physics, site: str, target_m: np.ndarray, z_axis: np.ndarray, joints: tuple[str, ...], iters: int = 300) -> np.ndarray:
@@ -819,6 +827,18 @@ def solve_ik(physics, site: str, target_m: np.ndarray, z_axis: np.ndarray, joint
     return d.qpos.copy()
 
 
+def _matvec(rows: list, v: list) -> list:
+    """``A @ v`` summed left to right (as execute/kernel.py does; numpy's BLAS sums in another
+    order, which the compiled periods could not reproduce digit for digit)."""
+    out = []
+    for row in rows:
+        acc = 0.0
+        for a, b in zip(row, v):
+            acc += a * b
+        out.append(acc)
+    return out
+
+
 def run_impedance(
     physics,
     traj: Trajectory,
@@ -833,9 +853,14 @@ def run_impedance(
     rot_damping_nm_s_per_rad: float = 3.0,
     seed: int = 0,
     sensor_noise_n: float = 0.01,
+    compiled: bool = True,
 ) -> ImpedanceRun:
     """The WAM loop at 1 kHz: (2.44)-(2.45) on the tip translation, a fixed-orientation PD
-    on the tool axis, gravity and Coriolis compensation from the plant model."""
+    on the tool axis, gravity and Coriolis compensation from the plant model.
+
+    With ``compiled``, the periods without a feed-forward term (no desired acceleration, so no
+    Lambda(x)) run in execute/kernel.py, with the same arithmetic: Jacobian products are summed
+    left to right in both (``_matvec``)."""
     import mujoco
 
     from execute.impedance import ImpedanceMemory, impedance_wrench, wrench3
@@ -852,7 +877,6 @@ def run_impedance(
     jac = np.zeros((6, m.nv))
     jp, jr = jac[:3], jac[3:]  # views: one mj_jacSite fills both
     zx, zy, zz = (float(v) for v in axis)
-    ax_list = [zx, zy, zz]
     tstate = tis.TissueState()
     f_tissue = [0.0, 0.0, 0.0]
     prev_depth = None
@@ -861,14 +885,11 @@ def run_impedance(
     from execute.scene import WAM_JOINT_DAMPING_NM_S_PER_RAD as joint_damping
     ks, ds = rot_stiffness_nm_per_rad, rot_damping_nm_s_per_rad
     en = [float(v) for v in entry_m]
-    wrench = np.zeros(6)
     pos, vel, acc = traj.pos_m, traj.vel_m_per_s, traj.acc_m_per_s2
     accel_any = np.abs(acc).sum(axis=1) > 0
     # views into MuJoCo's data and bound functions, looked up once for the hot path
     tip_xpos, tip_xmat, ft_xpos = tip_site.xpos, tip_site.xmat, d.site("ft_sensor").xpos
     qvel, qfrc_bias, ctrl = d.qvel, d.qfrc_bias, d.ctrl
-    jac_t = jac.T
-    tau = np.zeros(m.nv)
     apply_tip_force = physics.force_at_site_fn("needle", "tip")
     jac_site, solve_m = mujoco.mj_jacSite, mujoco.mj_solveM
     kc_tuple = params.stiffness_c_n_per_m
@@ -876,10 +897,31 @@ def run_impedance(
         wrench_fn, consts = wrench3, (params.damping_n_s_per_m, kc_tuple)
     else:
         wrench_fn, consts = None, None
-    for k in range(traj.n):
+    kern = None
+    if compiled and len(kc_tuple) == 3 and tank_params.enabled and physics.substeps >= 1:
+        from execute.kernel import ImpedanceKernel
+
+        kern = ImpedanceKernel(physics, traj, kv_of_step, accel_any, noise, stack, entry_m, axis, params, tank_params,
+                               ks, ds, joint_damping)
+    e = [0.0, 0.0, 0.0]
+    k = 0
+    while k < traj.n:
+        if kern is not None and not accel_any[k]:
+            state = (tank, mem, f_tissue, prev_depth, tstate, run.supplied_j, run.joint_dissipated_j, run.tank_min)
+            n, state, e_last, samples, new_punct = kern.run(k, state)
+            if n:
+                tank, mem, f_tissue, prev_depth, tstate, run.supplied_j, run.joint_dissipated_j, run.tank_min = state
+                e = e_last
+                run.punctures.extend(new_punct)
+                for smp in samples:
+                    _impedance_sample(run, mlog, *smp)
+                k += n
+                run.k_steps = k
+                run.n_compiled += n
+                continue
         t = d.time
         jac_site(m, d, jp, jr, tip_id)
-        tw = (jac @ qvel).tolist()
+        tw = _matvec(jac.tolist(), qvel.tolist())
         x = tip_xpos.tolist()
         xd = pos[k].tolist()
         vd = vel[k].tolist()
@@ -897,13 +939,13 @@ def run_impedance(
         run.supplied_j += dt * (f_tissue[0] * de[0] + f_tissue[1] * de[1] + f_tissue[2] * de[2])  # port (F_ext, e')
         # row-major 3x3: the tool z axis is column 2
         cx, cy, cz = float(tip_xmat[2]), float(tip_xmat[5]), float(tip_xmat[8])
-        wrench[:3] = f_c
-        wrench[3] = ks * (cy * zz - cz * zy) - ds * tw[3]
-        wrench[4] = ks * (cz * zx - cx * zz) - ds * tw[4]
-        wrench[5] = ks * (cx * zy - cy * zx) - ds * tw[5]
-        np.matmul(jac_t, wrench, out=tau)
-        np.add(tau, qfrc_bias, out=ctrl)
-        run.joint_dissipated_j += dt * joint_damping * float(qvel @ qvel)
+        f0, f1, f2 = f_c.tolist()
+        wrench = [f0, f1, f2, ks * (cy * zz - cz * zy) - ds * tw[3], ks * (cz * zx - cx * zz) - ds * tw[4],
+                  ks * (cx * zy - cy * zx) - ds * tw[5]]
+        tau = _matvec(jac.T.tolist(), wrench)
+        ctrl[:] = [tau[j] + b for j, b in enumerate(qfrc_bias.tolist())]
+        qv = qvel.tolist()
+        run.joint_dissipated_j += dt * joint_damping * _matvec([qv], qv)[0]
         physics.step()
         # tissue along the insertion axis
         tip = tip_xpos.tolist()
@@ -925,22 +967,27 @@ def run_impedance(
         if tank.energy_j < run.tank_min:
             run.tank_min = tank.energy_j
         if k % LOG_EVERY == 0:
-            nz = noise[k % len(noise)]
-            f_meas = [f_tissue[0] + nz[0], f_tissue[1] + nz[1], f_tissue[2] + nz[2]]
-            run.t.append(t)
-            run.x.append(x)
-            run.x_d.append(xd)
-            run.k_d.append(params.stiffness_c_n_per_m[0] + kv)
-            run.energy.append(tank.energy_j)
-            run.f.append(f_meas)
-            run.applied.append(info.applied)
-            if mlog is not None:
-                t_ns = physics.time_ns
-                mlog.write("/controller/tank", t_ns, {"energy_j": tank.energy_j, "sigma": tank.sigma, "w": list(info.wx_t_n), "applied": info.applied, "k_v_n_per_m": kv})
-                mlog.write("/controller/setpoint", t_ns, {"x_d_m": xd, "x_ref_m": xd, "x_m": x})
-                r = (tip_xpos - ft_xpos).tolist()
-                tq = [r[1] * f_tissue[2] - r[2] * f_tissue[1], r[2] * f_tissue[0] - r[0] * f_tissue[2], r[0] * f_tissue[1] - r[1] * f_tissue[0]]
-                mlog.write("/sensor/wrench", t_ns, {"force_n": f_meas, "torque_nm": tq, "valid": True})
-        run.k_steps = k + 1
+            nz = noise[k % len(noise)].tolist()
+            r = (tip_xpos - ft_xpos).tolist()
+            tq = [r[1] * f_tissue[2] - r[2] * f_tissue[1], r[2] * f_tissue[0] - r[0] * f_tissue[2], r[0] * f_tissue[1] - r[1] * f_tissue[0]]
+            _impedance_sample(run, mlog, t, physics.time_ns, x, xd, params.stiffness_c_n_per_m[0] + kv, kv, tank.energy_j, tank.sigma,
+                              info.wx_t_n, info.applied, [f_tissue[0] + nz[0], f_tissue[1] + nz[1], f_tissue[2] + nz[2]], tq)
+        k += 1
+        run.k_steps = k
     run.e_end_m = tuple(e)
     return run
+
+
+def _impedance_sample(run: ImpedanceRun, mlog, t, t_ns, x, xd, k_d, kv, energy, sigma, w, applied, f_meas, torque) -> None:
+    """One 100 Hz sample of the impedance loop into the record and the log."""
+    run.t.append(t)
+    run.x.append(x)
+    run.x_d.append(xd)
+    run.k_d.append(k_d)
+    run.energy.append(energy)
+    run.f.append(f_meas)
+    run.applied.append(applied)
+    if mlog is not None:
+        mlog.write("/controller/tank", t_ns, {"energy_j": energy, "sigma": sigma, "w": list(w), "applied": applied, "k_v_n_per_m": kv})
+        mlog.write("/controller/setpoint", t_ns, {"x_d_m": xd, "x_ref_m": xd, "x_m": x})
+        mlog.write("/sensor/wrench", t_ns, {"force_n": f_meas, "torque_nm": torque, "valid": True})

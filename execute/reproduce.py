@@ -156,7 +156,7 @@ def impedance_trajectory(dt_s: float):
     return Trajectory(dt_s, cat("pos_m"), cat("vel_m_per_s"), cat("acc_m_per_s2"), cat("quat_wxyz"))
 
 
-def run_thesis_impedance(mlog=None, seed: int = 0):
+def run_thesis_impedance(mlog=None, seed: int = 0, compiled: bool = True):
     from execute.constants import CONTROL_DT_S
     from execute.impedance import ImpedanceParams
     from execute.loop import run_impedance, solve_ik
@@ -187,7 +187,7 @@ def run_thesis_impedance(mlog=None, seed: int = 0):
     solve_ik(physics, "tip", P_START, axis, WAM_JOINTS)
     params = ImpedanceParams(damping_n_s_per_m=(1.0,) * 3, stiffness_c_n_per_m=(K_C_WAM,) * 3)
     tank_params = TankParams(upper_j=10.0, epsilon_j=0.1, initial_j=1.0)
-    run = run_impedance(physics, traj, k_v_table, stack, entry, axis, params, tank_params, mlog=mlog, seed=seed)
+    run = run_impedance(physics, traj, k_v_table, stack, entry, axis, params, tank_params, mlog=mlog, seed=seed, compiled=compiled)
     return run, {"z_skin_m": z_skin, "z_kidney_m": z_kid, "z_tumor_m": z_tum, "entry_m": entry, "axis": axis}
 
 

@@ -91,3 +91,27 @@ def test_two_needles_with_physics_substeps_same_with_and_without_the_kernel():
     assert fast.events == ref.events and fast.tips == ref.tips and fast.punctures == ref.punctures
     assert json.dumps(fast.rec) == json.dumps(ref.rec)
     assert fast.tank == ref.tank and fast.t == ref.t
+
+
+def _impedance(tmp_path: Path, compiled: bool):
+    from execute.loop import register_channels
+    from execute.reproduce import run_thesis_impedance
+
+    path = tmp_path / f"impedance_{compiled}.mcap"
+    mlog = McapLog.open(path)
+    register_channels(mlog)
+    run, _ = run_thesis_impedance(mlog=mlog, compiled=compiled)
+    mlog.close()
+    return run, _messages(path)
+
+
+def test_thesis_impedance_same_with_and_without_the_kernel(tmp_path):
+    fast, fast_msgs = _impedance(tmp_path, True)
+    ref, ref_msgs = _impedance(tmp_path, False)
+    for key in ("t", "x", "x_d", "k_d", "energy", "f", "applied", "punctures"):
+        assert json.dumps(getattr(fast, key)) == json.dumps(getattr(ref, key)), key
+    assert ref.n_compiled == 0 and fast.n_compiled > 0.9 * fast.k_steps
+    assert len(fast.punctures) == 3  # skin, kidney, tumour: crossed inside compiled periods
+    assert (fast.tank_min, fast.supplied_j, fast.joint_dissipated_j, fast.e_end_m, fast.k_steps) == (
+        ref.tank_min, ref.supplied_j, ref.joint_dissipated_j, ref.e_end_m, ref.k_steps)
+    assert fast_msgs == ref_msgs
