@@ -55,7 +55,7 @@ def admittance_rtf(compiled: bool = True) -> tuple[float, float]:
     return loop.t / wall, loop.t / cpu, loop.t
 
 
-def impedance_rtf() -> tuple[float, float]:
+def impedance_rtf(compiled: bool = True) -> tuple[float, float]:
     from execute.loop import register_channels
     from execute.mcaplog import McapLog
     from execute.reproduce import run_thesis_impedance
@@ -64,7 +64,7 @@ def impedance_rtf() -> tuple[float, float]:
         mlog = McapLog.open(Path(tmp) / "run.mcap")
         register_channels(mlog)
         t0, c0 = time.perf_counter(), time.process_time()
-        run, _ = run_thesis_impedance(mlog=mlog)
+        run, _ = run_thesis_impedance(mlog=mlog, compiled=compiled)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         mlog.close()
     sim = run.k_steps * 1e-3
@@ -129,7 +129,7 @@ def main() -> int:
     from execute.scene import isur_scene, wam_scene
 
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
-    print(f"compiled admittance periods (execute/kernel.py): loaded in {warm_up():.2f} s, once per process, not in the rows")
+    print(f"compiled periods (execute/kernel.py): loaded in {warm_up():.2f} s, once per process, not in the rows")
     print("RTF = sim time / wall time; cpu RTF = sim time / this process's CPU time (less sensitive to")
     print("other processes on a shared machine); ratio = loop RTF / bare mj_step RTF, same clock.")
     print(f"{'loop':<24}{'sim s':>7}{'RTF':>8}{'bare':>8}{'ratio':>7}{'cpu RTF':>9}{'cpu bare':>9}{'ratio':>7}")
@@ -139,6 +139,7 @@ def main() -> int:
             ("admittance (I-SUR)", admittance_rtf, isur_scene(CONTROL_DT_S)),
             ("  same, all in Python", lambda: admittance_rtf(compiled=False), isur_scene(CONTROL_DT_S)),
             ("impedance (7-DOF WAM)", impedance_rtf, wam_scene(CONTROL_DT_S)),
+            ("  same, all in Python", lambda: impedance_rtf(compiled=False), wam_scene(CONTROL_DT_S)),
         ):
             b1 = bare_rtf(xml, 5.0)
             rtf, cpu_rtf, sim = fn()

@@ -309,18 +309,6 @@ def compiled():
     return quiet_steps
 
 
-def warm_up() -> float:
-    """Load (or, the first time, compile) the kernel now rather than in the first period;
-    returns the seconds it took. Called before timed runs."""
-    import time
-
-    t0 = time.perf_counter()
-    z = np.zeros
-    quiet_steps(0, 0, 0, z(N_INT, np.int64), z(N_FLOAT), z(N_CONST), z((1, 3)), z((1, 3)), z(1), z(1),
-                z((1, 3)), z((1, N_LAYER_COLS)), z((1, 3)), z((1, N_REC_COLS)), z(5), z(3), z(3), z(6), z(3), z(5))
-    return time.perf_counter() - t0
-
-
 # --- the impedance loop (execute.loop.run_impedance) -----------------------------------------
 mj_jacSite = types.ExternalFunction("mj_jacSite", types.void(types.voidptr, types.voidptr, types.voidptr, types.voidptr, types.intc))
 
@@ -559,3 +547,18 @@ class ImpedanceKernel:
                             r[IR_ENERGY], int(r[IR_SIGMA]), (r[IR_W0], r[IR_W1], r[IR_W2]), bool(r[IR_APPLIED]), r[IR_FM0:IR_FM2 + 1],
                             r[IR_TQ0:IR_TQ2 + 1]))
         return n, state, [f[IF_E0], f[IF_E1], f[IF_E2]], samples, new
+
+
+def warm_up() -> float:
+    """Load (or, the first time, compile) both kernels now rather than in the first period;
+    returns the seconds it took. Called before timed runs."""
+    import time
+
+    t0 = time.perf_counter()
+    z = np.zeros
+    quiet_steps(0, 0, 0, z(N_INT, np.int64), z(N_FLOAT), z(N_CONST), z((1, 3)), z((1, 3)), z(1), z(1),
+                z((1, 3)), z((1, N_LAYER_COLS)), z((1, 3)), z((1, N_REC_COLS)), z(5), z(3), z(3), z(6), z(3), z(5))
+    impedance_steps(0, 0, 0, 0, z(N_IM_INT, np.int64), z(N_IM_FLOAT), z(N_IM_CONST), z((1, 3)), z((1, 3)), z(1, np.bool_), z(1),
+                    z((1, 3)), z((1, N_LAYER_COLS)), z((1, 3)), z((1, N_IM_REC_COLS)), z((6, 7)), z(7), z(7), z(7), z(3), z(9),
+                    z(3), z(6), z(3))
+    return time.perf_counter() - t0

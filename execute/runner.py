@@ -114,10 +114,9 @@ def reproduce(name: str, out: Path, seed: int = 0, scenario: str = "nominal") ->
     if name == "thesis-impedance" and scenario != "nominal":
         raise ExecuteError(f"--scenario {scenario}: the impedance reproduction has no supervisor; use it with thesis-admittance or a plan")
     mlog = _open_log(out)
-    if name == "thesis-admittance":
-        from execute.kernel import warm_up
+    from execute.kernel import warm_up
 
-        warm_up()  # load the compiled periods before the clock starts
+    warm_up()  # load the compiled periods before the clock starts
     t0 = time.perf_counter()
     try:
         if name == "thesis-admittance":
