@@ -125,6 +125,46 @@ def _lateral_stiffness(layers, n, depth):
 
 
 @numba.njit(cache=True)
+def _tissue_step(layers, depth, dt, t0, fst, f_prev, f_has_prev, f_max_depth, ist, i_n_punct, i_n_new, punct_out):
+    """The tissue part of a period, shared by both kernels: tip speed from the last depth, the
+    axial force, a rupture (kept in ``punct_out``) and the track's depth. Returns (force, layers
+    ruptured); the state lives in ``fst``/``ist`` at the given slots."""
+    if fst[f_has_prev] != 0.0:
+        speed = (depth - fst[f_prev]) / dt
+    else:
+        speed = 0.0
+    fst[f_prev] = depth
+    fst[f_has_prev] = 1.0
+    n = ist[i_n_punct]
+    max_depth = fst[f_max_depth]
+    fa, punctured = _axial_force(layers, n, depth, speed, max_depth)
+    if punctured:
+        m = ist[i_n_new]
+        punct_out[m, 0] = t0
+        punct_out[m, 1] = n
+        punct_out[m, 2] = depth
+        ist[i_n_new] = m + 1
+        n = n + 1
+        ist[i_n_punct] = n
+    if depth > max_depth:
+        fst[f_max_depth] = depth
+    return fa, n
+
+
+@numba.njit(cache=True)
+def _apply_force_at_tip(xfrc, tip0, tip1, tip2, body_xipos, f0, f1, f2):
+    """Physics.force_at_site_fn: the force at the tip on the needle body, with the moment of
+    its offset from the body's centre of mass."""
+    p0, p1, p2 = tip0 - body_xipos[0], tip1 - body_xipos[1], tip2 - body_xipos[2]
+    xfrc[0] = f0
+    xfrc[1] = f1
+    xfrc[2] = f2
+    xfrc[3] = p1 * f2 - p2 * f1
+    xfrc[4] = p2 * f0 - p0 * f2
+    xfrc[5] = p0 * f1 - p1 * f0
+
+
+@numba.njit(cache=True)
 def quiet_steps(model_addr, data_addr, n_max, ist, fst, c, pos, dirs, yaw, pitch, noise, layers, punct_out, rec_out,
                 ctrl, tip_xpos, needle_xipos, xfrc, ft_xpos, qpos):
     model_ptr, data_ptr = as_pointer(model_addr), as_pointer(data_addr)
@@ -241,24 +281,8 @@ def quiet_steps(model_addr, data_addr, n_max, ist, fst, c, pos, dirs, yaw, pitch
             n = ist[I_N_PUNCT]
             if lx * lx + ly * ly + lz * lz > c[C_ZONE2] and n == 0:
                 depth = -1.0
-            if fst[F_HAS_PREV_DEPTH] != 0.0:
-                speed = (depth - fst[F_PREV_DEPTH]) / dt
-            else:
-                speed = 0.0
-            fst[F_PREV_DEPTH] = depth
-            fst[F_HAS_PREV_DEPTH] = 1.0
-            max_depth = fst[F_MAX_DEPTH]
-            fa, punctured = _axial_force(layers, n, depth, speed, max_depth)
-            if punctured:
-                m_ = ist[I_N_NEW_PUNCT]
-                punct_out[m_, 0] = t0
-                punct_out[m_, 1] = n
-                punct_out[m_, 2] = depth
-                ist[I_N_NEW_PUNCT] = m_ + 1
-                n = n + 1
-                ist[I_N_PUNCT] = n
-            if depth > max_depth:
-                fst[F_MAX_DEPTH] = depth
+            fa, n = _tissue_step(layers, depth, dt, t0, fst, F_PREV_DEPTH, F_HAS_PREV_DEPTH, F_MAX_DEPTH, ist, I_N_PUNCT,
+                                 I_N_NEW_PUNCT, punct_out)
             kl = _lateral_stiffness(layers, n, depth) if n else 0.0
             fl0, fl1, fl2 = -kl * lx, -kl * ly, -kl * lz
             if c[C_SPIKE_N] != 0.0 and fst[F_SPIKE_UNTIL] < 0 and c[C_PENETRATE] != 0.0 and depth >= c[C_SPIKE_AT]:
@@ -267,14 +291,7 @@ def quiet_steps(model_addr, data_addr, n_max, ist, fst, c, pos, dirs, yaw, pitch
                 fa -= c[C_SPIKE_N]
             ft0, ft1, ft2 = fa * ux + fl0, fa * uy + fl1, fa * uz + fl2
             fst[F_FT0], fst[F_FT1], fst[F_FT2] = ft0, ft1, ft2
-            # Physics.force_at_site_fn
-            p0, p1, p2 = tp0 - needle_xipos[0], tp1 - needle_xipos[1], tp2 - needle_xipos[2]
-            xfrc[0] = ft0
-            xfrc[1] = ft1
-            xfrc[2] = ft2
-            xfrc[3] = p1 * ft2 - p2 * ft1
-            xfrc[4] = p2 * ft0 - p0 * ft2
-            xfrc[5] = p0 * ft1 - p1 * ft0
+            _apply_force_at_tip(xfrc, tp0, tp1, tp2, needle_xipos, ft0, ft1, ft2)
         # tracking error in this phase, tank minimum
         ex, ey, ez = tp0 - xd0, tp1 - xd1, tp2 - xd2
         e_track = np.sqrt(ex * ex + ey * ey + ez * ez)
@@ -419,25 +436,8 @@ def impedance_steps(model_addr, data_addr, jacp_addr, jacr_addr, ist, fst, c, po
         tp0, tp1, tp2 = tip_xpos[0], tip_xpos[1], tip_xpos[2]
         dl0, dl1, dl2 = tp0 - c[IC_EN0], tp1 - c[IC_EN1], tp2 - c[IC_EN2]
         depth = dl0 * zx + dl1 * zy + dl2 * zz
-        if fst[IF_HAS_PREV_DEPTH] != 0.0:
-            speed = (depth - fst[IF_PREV_DEPTH]) / dt
-        else:
-            speed = 0.0
-        fst[IF_PREV_DEPTH] = depth
-        fst[IF_HAS_PREV_DEPTH] = 1.0
-        n = ist[IM_N_PUNCT]
-        max_depth = fst[IF_MAX_DEPTH]
-        fa, punctured = _axial_force(layers, n, depth, speed, max_depth)
-        if punctured:
-            m_ = ist[IM_N_NEW_PUNCT]
-            punct_out[m_, 0] = t0
-            punct_out[m_, 1] = n
-            punct_out[m_, 2] = depth
-            ist[IM_N_NEW_PUNCT] = m_ + 1
-            n = n + 1
-            ist[IM_N_PUNCT] = n
-        if depth > max_depth:
-            fst[IF_MAX_DEPTH] = depth
+        fa, n = _tissue_step(layers, depth, dt, t0, fst, IF_PREV_DEPTH, IF_HAS_PREV_DEPTH, IF_MAX_DEPTH, ist, IM_N_PUNCT,
+                             IM_N_NEW_PUNCT, punct_out)
         if n:
             kl = -_lateral_stiffness(layers, n, depth)
             fl0, fl1, fl2 = kl * (dl0 - depth * zx), kl * (dl1 - depth * zy), kl * (dl2 - depth * zz)
@@ -445,13 +445,7 @@ def impedance_steps(model_addr, data_addr, jacp_addr, jacr_addr, ist, fst, c, po
             fl0, fl1, fl2 = 0.0, 0.0, 0.0
         ft0, ft1, ft2 = fa * zx + fl0, fa * zy + fl1, fa * zz + fl2
         fst[IF_FT0], fst[IF_FT1], fst[IF_FT2] = ft0, ft1, ft2
-        p0, p1, p2 = tp0 - needle_xipos[0], tp1 - needle_xipos[1], tp2 - needle_xipos[2]
-        xfrc[0] = ft0
-        xfrc[1] = ft1
-        xfrc[2] = ft2
-        xfrc[3] = p1 * ft2 - p2 * ft1
-        xfrc[4] = p2 * ft0 - p0 * ft2
-        xfrc[5] = p0 * ft1 - p1 * ft0
+        _apply_force_at_tip(xfrc, tp0, tp1, tp2, needle_xipos, ft0, ft1, ft2)
         if energy < fst[IF_TANK_MIN]:
             fst[IF_TANK_MIN] = energy
         if k % log_every == 0:
