@@ -54,6 +54,7 @@ L_TOP, L_BOTTOM, L_FRICTION, L_VISCOUS, L_CUTTING, L_K1, L_K2, L_PUNCTURE, L_LAT
 N_LAYER_COLS = 9
 # why the kernel stopped (before running that period)
 STOP_LIMIT, STOP_EVENT, STOP_TICK, STOP_MOVE_END, STOP_FORCE, STOP_RECORDS = 0, 1, 2, 3, 4, 5
+STOP_NAMES = ("limit", "event", "proximity_tick", "move_end", "force_limit", "buffers_full")
 
 
 def _libmujoco_path() -> str:
@@ -329,8 +330,8 @@ def compiled():
 # --- the impedance loop (execute.loop.run_impedance) -----------------------------------------
 mj_jacSite = types.ExternalFunction("mj_jacSite", types.void(types.voidptr, types.voidptr, types.voidptr, types.voidptr, types.intc))
 
-IM_K, IM_N_PUNCT, IM_N_NEW_PUNCT, IM_N_REC, IM_STOP = range(5)
-N_IM_INT = 5
+IM_K, IM_N_PUNCT, IM_N_NEW_PUNCT, IM_N_REC = range(4)
+N_IM_INT = 4
 (IF_T, IF_TANK_E, IF_TANK_SIGMA, IF_TANK_STORED, IF_TANK_DISS, IF_TANK_PAID, IF_ME0, IF_ME1, IF_ME2, IF_MFD0, IF_MFD1, IF_MFD2,
  IF_MW0, IF_MW1, IF_MW2, IF_HAS_MEM, IF_FT0, IF_FT1, IF_FT2, IF_PREV_DEPTH, IF_HAS_PREV_DEPTH, IF_MAX_DEPTH, IF_SUPPLIED,
  IF_JOINT_DISS, IF_TANK_MIN, IF_E0, IF_E1, IF_E2) = range(28)

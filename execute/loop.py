@@ -247,6 +247,7 @@ class AdmittanceLoop:
         self._adm_consts = (pa.inertia_kg, pa.damping_n_s_per_m, pa.stiffness_c_n_per_m, self.dt, 0.5 * self.dt * self.dt)
         self._kernel = None
         self.n_compiled = 0  # periods run by the compiled kernel
+        self.kernel_stops: dict[str, int] = {}  # why the kernel handed periods back to Python, how often
         self._noise = self.rng.normal(0.0, self.sensor_noise_n, (4096, 3)).tolist()
         self.f_tissue = [0.0, 0.0, 0.0]
         self.x_d = self.home_m.copy()
@@ -642,20 +643,34 @@ class AdmittanceLoop:
             return 0
         kern = self._kernel
         if kern is None:
-            try:
-                from execute.kernel import compiled
-
-                kern = self._kernel = _KernelArgs(compiled(), self)
-            except ImportError as exc:  # numba missing: every period in Python
-                log.warning("compiled loop unavailable (%s); running in Python", exc)
+            kr = kernel_module()
+            if kr is None:
                 self.compiled = False
                 return 0
+            kern = self._kernel = _KernelArgs(kr.compiled(), self)
         n = kern.run(self, n_max, state)
         self.n_compiled += n
+        reason = kern.stop_reason()
+        self.kernel_stops[reason] = self.kernel_stops.get(reason, 0) + 1
         return n
 
 
 _NOT_QUIET = frozenset(("exception", "teleoperated", "done", "aborted"))
+
+
+def kernel_module():
+    """execute.kernel, or None (with a warning, once) where numba cannot be imported: then every
+    period runs in Python, with the same numbers, about three times slower."""
+    import importlib
+
+    try:
+        kernel = importlib.import_module("execute.kernel")
+    except ImportError as exc:
+        if not getattr(kernel_module, "warned", False):
+            log.warning("compiled control periods unavailable (%s); running every period in Python", exc)
+            kernel_module.warned = True
+        return None
+    return kernel
 
 
 class _KernelArgs:
@@ -727,6 +742,10 @@ class _KernelArgs:
             rows = loop._traj_rows = (np.ascontiguousarray(traj.pos_m, float), np.ascontiguousarray(loop.traj_dirs, float),
                                       dir_rows, yaw, pitch)
         return rows
+
+    def stop_reason(self) -> str:
+        """Why the last kernel call returned (execute/kernel.py STOP_*)."""
+        return self.kr.STOP_NAMES[int(self.ist[self.kr.I_STOP])]
 
     def run(self, loop: AdmittanceLoop, n_max: int, state: str) -> int:
         K, ist, fst, c = self.kr, self.ist, self.fst, self.c
@@ -898,11 +917,10 @@ def run_impedance(
     else:
         wrench_fn, consts = None, None
     kern = None
-    if compiled and len(kc_tuple) == 3 and tank_params.enabled and physics.substeps >= 1:
-        from execute.kernel import ImpedanceKernel
-
-        kern = ImpedanceKernel(physics, traj, kv_of_step, accel_any, noise, stack, entry_m, axis, params, tank_params,
-                               ks, ds, joint_damping)
+    kr = kernel_module() if compiled and len(kc_tuple) == 3 and tank_params.enabled else None
+    if kr is not None:
+        kern = kr.ImpedanceKernel(physics, traj, kv_of_step, accel_any, noise, stack, entry_m, axis, params, tank_params,
+                                  ks, ds, joint_damping)
     e = [0.0, 0.0, 0.0]
     k = 0
     while k < traj.n:

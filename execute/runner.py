@@ -114,9 +114,7 @@ def reproduce(name: str, out: Path, seed: int = 0, scenario: str = "nominal") ->
     if name == "thesis-impedance" and scenario != "nominal":
         raise ExecuteError(f"--scenario {scenario}: the impedance reproduction has no supervisor; use it with thesis-admittance or a plan")
     mlog = _open_log(out)
-    from execute.kernel import warm_up
-
-    warm_up()  # load the compiled periods before the clock starts
+    _warm_up()
     t0 = time.perf_counter()
     try:
         if name == "thesis-admittance":
@@ -188,6 +186,15 @@ def _impedance_result(run, seed, wall) -> Execution:
     )
 
 
+def _warm_up() -> None:
+    """Load the compiled control periods before a run's clock starts (nothing without numba)."""
+    from execute.loop import kernel_module
+
+    kr = kernel_module()
+    if kr is not None:
+        kr.warm_up()
+
+
 def execute_plan(plan_path, case_path, out: Path, scenario: str = "nominal", seed: int = 0, teleop: str | None = None,
                  compiled: bool = True) -> Execution:
     """Run every needle of a cryo plan on the simulated I-SUR robot; write outputs into ``out``.
@@ -232,9 +239,7 @@ def execute_plan(plan_path, case_path, out: Path, scenario: str = "nominal", see
     mlog = _open_log(out)
     _write_scene(mlog, world)
     if compiled:
-        from execute.kernel import warm_up
-
-        warm_up()  # load the compiled periods before the clock starts
+        _warm_up()
     t0 = time.perf_counter()
     try:
         loop = AdmittanceLoop(

@@ -43,6 +43,7 @@ def test_thesis_admittance_same_with_and_without_the_kernel(tmp_path):
     assert fast.tank == ref.tank and fast.supplied_j == ref.supplied_j and fast.tank_min == ref.tank_min
     assert fast.phase_err == ref.phase_err and fast.adm == ref.adm and fast.tstate == ref.tstate
     assert fast.punctures  # the run crossed tissue layers inside the kernel's periods too
+    assert {"event", "move_end", "buffers_full"} <= set(fast.kernel_stops)  # its hand-backs were exercised
     assert fast_msgs == ref_msgs
 
 
@@ -115,3 +116,18 @@ def test_thesis_impedance_same_with_and_without_the_kernel(tmp_path):
     assert (fast.tank_min, fast.supplied_j, fast.joint_dissipated_j, fast.e_end_m, fast.k_steps) == (
         ref.tank_min, ref.supplied_j, ref.joint_dissipated_j, ref.e_end_m, ref.k_steps)
     assert fast_msgs == ref_msgs
+
+
+def test_without_numba_every_period_runs_in_python(monkeypatch, caplog):
+    import sys
+
+    import execute.loop as loop_mod
+    from execute.reproduce import run_thesis_admittance
+
+    monkeypatch.setitem(sys.modules, "execute.kernel", None)  # as if numba could not be imported
+    monkeypatch.setattr(loop_mod.kernel_module, "warned", False, raising=False)
+    with caplog.at_level("WARNING"):
+        loop = run_thesis_admittance()
+    assert loop.n_compiled == 0 and not loop.compiled
+    assert "running every period in Python" in caplog.text
+    assert [e["to"] for e in loop.events][-1] == "done"
