@@ -471,7 +471,6 @@ def impedance_steps(model_addr, data_addr, jacp_addr, jacr_addr, ist, fst, c, po
 class ImpedanceKernel:
     """Buffers of :func:`impedance_steps` for one run_impedance call, and the copy of its state."""
 
-    REC_ROWS = 512
     PUNCT_ROWS = 16
 
     def __init__(self, physics, traj, kv_of_step, accel_any, noise, stack, entry_m, axis, params, tank_params, ks, ds, joint_damping):
@@ -501,7 +500,7 @@ class ImpedanceKernel:
 
         self.layers = _KernelArgs.layer_table(stack)
         self.punct = np.zeros((self.PUNCT_ROWS, 3))
-        self.rec = np.zeros((self.REC_ROWS, N_IM_REC_COLS))
+        self.rec = np.zeros((_KernelArgs.REC_ROWS, N_IM_REC_COLS))  # 0.5 s of samples, the log's flush period
         self.jac = np.zeros((6, m.nv))
         needle = d.body("needle")
         self.args = (m._address, d._address, self.jac.ctypes.data, self.jac[3:].ctypes.data)

@@ -24,7 +24,7 @@ import numpy as np
 from execute import tissue as tis
 from execute.admittance import AdmittanceParams, AdmittanceState, admittance_step, step3
 from execute.constants import CONTROL_DT_S
-from execute.mcaplog import LOG_LEVEL_ERROR, LOG_LEVEL_INFO, McapLog, stamp
+from execute.mcaplog import FLUSH_EVERY_S, LOG_LEVEL_ERROR, LOG_LEVEL_INFO, McapLog, stamp
 from execute.registration import NeedleTask
 from execute.scene import NEEDLE_LENGTH_M, NEEDLE_MASS_KG
 from execute.supervisor import EVENT_REASONS, StiffnessCommand, Supervisor
@@ -676,7 +676,9 @@ def kernel_module():
 class _KernelArgs:
     """The compiled kernel's buffers for one loop, and the copy of the loop's state in and out."""
 
-    REC_ROWS = 512  # samples kept per kernel call
+    # samples kept per kernel call: 0.5 s of sim time, the log's flush period, so that a crash
+    # inside the kernel loses no more of the log than mcaplog's flush policy allows
+    REC_ROWS = int(round(FLUSH_EVERY_S / (LOG_EVERY * CONTROL_DT_S)))
     PUNCT_ROWS = 16
 
     def __init__(self, fn, loop: AdmittanceLoop):
