@@ -600,11 +600,14 @@ class AdmittanceLoop:
         """What the thesis's robot visualizer overlays: the macro unit near the end of its travel
         (out of workspace), the tool near an obstacle (collision risk), or valid. ``macro_q``:
         the macro joints' positions of the sample (None: now)."""
-        m, d = self._model, self._data
-        for i, name in enumerate(("macro_x", "macro_y", "macro_z")):
-            j = m.joint(name)
-            lo, hi = j.range
-            q = float(d.joint(name).qpos[0]) if macro_q is None else macro_q[i]
+        macro = self.__dict__.get("_macro_joints")
+        if macro is None:  # (qpos address, lower, upper) per macro joint, looked up once
+            m = self._model
+            macro = self._macro_joints = [(int(m.jnt_qposadr[m.joint(n).id]), *map(float, m.joint(n).range))
+                                          for n in ("macro_x", "macro_y", "macro_z")]
+        qpos = self._data.qpos
+        for i, (adr, lo, hi) in enumerate(macro):
+            q = float(qpos[adr]) if macro_q is None else macro_q[i]
             if q < lo + WORKSPACE_MARGIN_M or q > hi - WORKSPACE_MARGIN_M:
                 return "out_of_workspace"
         return "collision_risk" if math.isfinite(dist) and dist < COLLISION_RISK_M else "valid"
@@ -726,23 +729,32 @@ class _KernelArgs:
     @staticmethod
     def traj_rows(loop: AdmittanceLoop):
         """Per row of the current trajectory from the next one on: positions, directions, and the
-        wrist angles _set_joints will command there (its unwrapping, from its current state)."""
+        wrist angles _set_joints will command there (its unwrapping, from its current state).
+        Angles are computed only where the direction changes (numpy finds those rows)."""
         rows = loop._traj_rows
         if rows is None:
-            traj = loop.traj
-            dir_rows = [tuple(r) for r in loop.traj_dirs.tolist()]
-            n = len(dir_rows)
+            dirs = np.ascontiguousarray(loop.traj_dirs, float)
+            n = len(dirs)
+            i0 = min(loop.ti, n - 1)
             yaw, pitch = np.zeros(n), np.zeros(n)
             last_u, last_yaw, last_pitch = loop._last_u, loop._last_yaw, loop._last_pitch
-            for i in range(min(loop.ti, n - 1), n):
-                u = dir_rows[i]
-                if u != last_u:
-                    y, pt = wrist_angles(u)
-                    y = last_yaw + (y - last_yaw + math.pi) % (2 * math.pi) - math.pi
-                    last_yaw, last_pitch, last_u = y, pt, u
-                yaw[i], pitch[i] = last_yaw, last_pitch
-            rows = loop._traj_rows = (np.ascontiguousarray(traj.pos_m, float), np.ascontiguousarray(loop.traj_dirs, float),
-                                      dir_rows, yaw, pitch)
+            changed = np.zeros(n, bool)
+            changed[i0 + 1:] = np.any(dirs[i0 + 1:] != dirs[i0:-1], axis=1)
+            changed[i0] = tuple(dirs[i0].tolist()) != last_u
+            idx = np.flatnonzero(changed)
+            # the angles at each changed row, in order (as _set_joints computes them)
+            at_change = np.zeros((len(idx), 2))
+            for j, i in enumerate(idx.tolist()):
+                y, pt = wrist_angles(tuple(dirs[i].tolist()))
+                y = last_yaw + (y - last_yaw + math.pi) % (2 * math.pi) - math.pi
+                last_yaw, last_pitch = y, pt
+                at_change[j] = y, pt
+            # every row holds the angles of the last change at or before it
+            last = np.searchsorted(idx, np.arange(i0, n), side="right") - 1
+            has = last >= 0
+            yaw[i0:] = np.where(has, at_change[np.maximum(last, 0), 0] if len(idx) else 0.0, loop._last_yaw)
+            pitch[i0:] = np.where(has, at_change[np.maximum(last, 0), 1] if len(idx) else 0.0, loop._last_pitch)
+            rows = loop._traj_rows = (np.ascontiguousarray(loop.traj.pos_m, float), dirs, yaw, pitch)
         return rows
 
     def stop_reason(self) -> str:
@@ -751,7 +763,7 @@ class _KernelArgs:
 
     def run(self, loop: AdmittanceLoop, n_max: int, state: str) -> int:
         K, ist, fst, c = self.kr, self.ist, self.fst, self.c
-        pos, dirs, dir_rows, yaw, pitch = self.traj_rows(loop)
+        pos, dirs, yaw, pitch = self.traj_rows(loop)
         n_traj = loop._traj_n
         site = loop._site
         ts = loop.tstate
@@ -776,7 +788,7 @@ class _KernelArgs:
         loop.k, loop.ti = int(ist[K.I_K]), int(ist[K.I_TI])
         i_last = loop.ti - 1 if loop.ti - 1 < n_traj else n_traj - 1
         loop.x_d, loop.u_d = loop.traj.pos_m[i_last], loop.traj_dirs[i_last]
-        loop._last_yaw, loop._last_pitch, loop._last_u = float(yaw[i_last]), float(pitch[i_last]), dir_rows[i_last]
+        loop._last_yaw, loop._last_pitch, loop._last_u = float(yaw[i_last]), float(pitch[i_last]), tuple(dirs[i_last].tolist())
         f = fst.tolist()
         loop.adm = AdmittanceState((f[K.F_E0], f[K.F_E1], f[K.F_E2]), (f[K.F_V0], f[K.F_V1], f[K.F_V2]))
         loop.tank = TankState(f[K.F_TANK_E], int(f[K.F_TANK_SIGMA]), f[K.F_TANK_STORED], f[K.F_TANK_DISS], f[K.F_TANK_PAID])
