@@ -1,19 +1,23 @@
-"""Compiled quiet periods of the admittance loop (numba), bit-identical to ``AdmittanceLoop.step``.
+"""Compiled control periods (numba), digit for digit the same as the Python loops.
 
-Most control periods of a run change nothing the supervisor sees: no event is due, no
-proximity query, no monitor fires. :func:`quiet_steps` runs such periods in compiled code,
-calling MuJoCo's C ``mj_step`` directly, keeps the values of each period that is logged
-(100 Hz) for the caller to record and log afterwards, in order, and stops *before* the first
-period that needs Python (a due event, a proximity tick, the end of the move, a force above
-the limit, full buffers); the caller then runs that period with ``AdmittanceLoop.step``. The arithmetic is
-the Python step's, written in the same order (no fast-math, so no reassociation or fused
-multiply-add), which tests/execute/test_kernel.py checks digit for digit against runs with
-the kernel off. Wrist angles come precomputed from Python (``math.hypot`` is CPython's own).
+Admittance (``AdmittanceLoop``): most periods of a run change nothing the supervisor sees: no
+event is due, no proximity query, no monitor fires. :func:`quiet_steps` runs such periods in
+compiled code, calling MuJoCo's C ``mj_step`` directly, keeps the values of each period that
+is logged (100 Hz) for the caller to record and log afterwards, in order, and stops *before*
+the first period that needs Python (a due event, a proximity tick, the end of the move, a
+force above the limit, full buffers); the caller then runs that period with
+``AdmittanceLoop.step``. Impedance (``loop.run_impedance``): :func:`impedance_steps` runs every
+period without a feed-forward term (``Lambda(x)`` is numpy's inverse, so those stay in Python).
 
-Why numba: the step is ~60 lines of scalar arithmetic around ``mj_step``; in CPython its
-interpreter overhead is ~85% of the period. numba compiles this Python with LLVM and can call
-a ctypes function pointer; a C extension would need a compiler and MuJoCo headers at install.
-The compiled function is cached in ``__pycache__`` (first use in a fresh clone: a few seconds).
+The arithmetic is the Python's, written in the same order (no fast-math, so no reassociation
+or fused multiply-add), which tests/execute/test_kernel.py checks digit for digit against runs
+with the kernels off. Wrist angles come precomputed from Python (``math.hypot`` is CPython's
+own).
+
+Why numba: a period is ~60 lines of scalar arithmetic around ``mj_step``; in CPython the
+interpreter was ~85% of it. numba compiles this Python with LLVM and calls MuJoCo's C API by
+symbol; a C extension would need a compiler and MuJoCo's headers at install. The compiled
+code is cached in ``__pycache__`` (first use in a fresh clone: a few seconds).
 """
 
 from __future__ import annotations
@@ -320,11 +324,6 @@ def quiet_steps(model_addr, data_addr, n_max, ist, fst, c, pos, dirs, yaw, pitch
             ist[I_N_REC] = r + 1
         ist[I_K] = k + 1
     return n_max
-
-
-def compiled():
-    """The compiled kernel (numba compiles it on first use, then loads it from its cache)."""
-    return quiet_steps
 
 
 # --- the impedance loop (execute.loop.run_impedance) -----------------------------------------

@@ -320,7 +320,7 @@ class AdmittanceLoop:
         self.traj = from_waypoints(waypoints, self.dt, lim, quats, rot_speed_rad_per_s=WRIST_SPEED_RAD_PER_S)
         self.traj_dirs = dirs_from_quats(self.traj.quat_wxyz)
         self._traj_n = self.traj.n
-        self._traj_rows = None  # (positions, directions as tuples) for the compiled periods, built on demand
+        self._traj_rows = None  # (positions, directions, wrist yaw, pitch) per row for the compiled periods, on demand
         self.ti = 0
         self.moving = True
 
@@ -650,7 +650,7 @@ class AdmittanceLoop:
             if kr is None:
                 self.compiled = False
                 return 0
-            kern = self._kernel = _KernelArgs(kr.compiled(), self)
+            kern = self._kernel = _KernelArgs(kr.quiet_steps, self)
         n = kern.run(self, n_max, state)
         self.n_compiled += n
         reason = kern.stop_reason()
