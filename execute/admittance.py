@@ -94,7 +94,7 @@ def admittance_step(
     n = len(e0)
     hh = 0.5 * h * h
     if n == 3 and tank_params.enabled and inertia_v_kg is None:
-        return step3(e0, v0, f, kv, lam, d, kc, h, hh, tank, tank_params)
+        return _step3(e0, v0, f, kv, lam, d, kc, h, hh, tank, tank_params)
     lv = [0.0] * n if inertia_v_kg is None else (inertia_v_kg.tolist() if isinstance(inertia_v_kg, np.ndarray) else list(inertia_v_kg))
     # trapezoidal step with Lambda_c + Lambda_v and K_c + K_v: mid-step velocity in closed form, per axis
     vm = [
@@ -118,11 +118,9 @@ def admittance_step(
     return new, new_tank, StepInfo(tuple(w), applied, dissipated, paid, supplied)
 
 
-def step3(e0, v0, f, kv, lam, d, kc, h, hh, tank, tank_params):
-    """:func:`admittance_step` unrolled for three axes with the tank enabled and no variable
-    inertia (the 1 kHz loop's case, which calls it directly; identical arithmetic). Plain
-    sequences of floats: ``e0``, ``v0`` the state, ``f`` the force, ``kv`` K_v, ``lam``, ``d``,
-    ``kc`` the parameters, ``h`` the period and ``hh = h * h / 2``."""
+def _step3(e0, v0, f, kv, lam, d, kc, h, hh, tank, tank_params):
+    """The same step unrolled for three axes, tank enabled, no variable inertia (the 1 kHz
+    loop's case; identical arithmetic, and execute/kernel.py's)."""
     k0, k1, k2 = kc[0] + kv[0], kc[1] + kv[1], kc[2] + kv[2]
     v0m = (2.0 * lam[0] * v0[0] + h * (f[0] - k0 * e0[0])) / (2.0 * lam[0] + h * d[0] + hh * k0)
     v1m = (2.0 * lam[1] * v0[1] + h * (f[1] - k1 * e0[1])) / (2.0 * lam[1] + h * d[1] + hh * k1)
@@ -132,8 +130,7 @@ def step3(e0, v0, f, kv, lam, d, kc, h, hh, tank, tank_params):
     w2 = -kv[2] * (e0[2] + 0.5 * h * v2m)
     paid = h * (w0 * v0m + w1 * v1m + w2 * v2m)
     applied = True
-    energy = tank.energy_j
-    if not (energy > tank_params.epsilon_j and energy - paid > tank_params.epsilon_j):  # tank_can_pay, inline
+    if not tank_can_pay(tank, tank_params, paid):
         k0, k1, k2 = kc
         v0m = (2.0 * lam[0] * v0[0] + h * (f[0] - k0 * e0[0])) / (2.0 * lam[0] + h * d[0] + hh * k0)
         v1m = (2.0 * lam[1] * v0[1] + h * (f[1] - k1 * e0[1])) / (2.0 * lam[1] + h * d[1] + hh * k1)

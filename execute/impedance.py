@@ -90,7 +90,7 @@ def impedance_wrench(
     d, kc = params.damping_n_s_per_m, params.stiffness_c_n_per_m
     n = len(e)
     if n == 3:
-        return wrench3(e, de, xdd_d_m_per_s2, inertia, tank, mem, d, kc, tank_params, kv, dt_s)
+        return _wrench3(e, de, xdd_d_m_per_s2, inertia, tank, mem, d, kc, tank_params, kv, dt_s)
     dissipated, paid = settle(mem, e, kc)
     if tank_params.enabled:
         tank = tank_step(tank, tank_params, dissipated, paid)
@@ -107,10 +107,9 @@ def impedance_wrench(
     return f, tank, new_mem, ImpedanceInfo(wx_t_n=tuple(wxt), applied=applied, dissipated_j=dissipated, paid_j=paid)
 
 
-def wrench3(e, de, xdd_d, inertia, tank, mem, d, kc, tank_params, kv, dt_s):
-    """:func:`impedance_wrench` unrolled for three axes (the 1 kHz loop's case, which calls it
-    directly; identical arithmetic): ``e``, ``de``, ``kv`` lists of floats, ``d``, ``kc`` the
-    gains as sequences."""
+def _wrench3(e, de, xdd_d, inertia, tank, mem, d, kc, tank_params, kv, dt_s):
+    """The same law unrolled for three axes (the 1 kHz loop's case; identical arithmetic, and
+    execute/kernel.py's)."""
     if mem.e_m is None:
         dissipated = paid = 0.0
     else:

@@ -22,7 +22,7 @@ from typing import Callable
 import numpy as np
 
 from execute import tissue as tis
-from execute.admittance import AdmittanceParams, AdmittanceState, admittance_step, step3
+from execute.admittance import AdmittanceParams, AdmittanceState, admittance_step
 from execute.constants import CONTROL_DT_S
 from execute.mcaplog import FLUSH_EVERY_S, LOG_LEVEL_ERROR, LOG_LEVEL_INFO, McapLog, stamp
 from execute.registration import NeedleTask
@@ -136,6 +136,13 @@ def wrist_angles(u) -> tuple[float, float]:
     return yaw, pitch
 
 
+def wrist_command(u, last_yaw: float) -> tuple[float, float]:
+    """(yaw, pitch) the wrist is commanded for needle direction ``u``, the yaw unwrapped next
+    to the last command (atan2 jumps at +-pi; the joint does not)."""
+    yaw, pitch = wrist_angles(u)
+    return last_yaw + (yaw - last_yaw + math.pi) % (2 * math.pi) - math.pi, pitch
+
+
 def dirs_from_quats(q: np.ndarray) -> np.ndarray:
     """Needle directions R(q) @ (0, 0, -1) for quaternions (k, 4) w-x-y-z."""
     w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
@@ -243,8 +250,9 @@ class AdmittanceLoop:
         self._ft_xpos = self.physics.data.site("ft_sensor").xpos
         self._ctrl = self.physics.data.ctrl
         self._apply_tip_force = self.physics.force_at_site_fn("needle", "tip")
-        pa = self.params
-        self._adm_consts = (pa.inertia_kg, pa.damping_n_s_per_m, pa.stiffness_c_n_per_m, self.dt, 0.5 * self.dt * self.dt)
+        m = self._model
+        # (qpos address, lower, upper) per macro joint: the /monitor status and the kernel read them
+        self._macro_joints = [(int(m.jnt_qposadr[m.joint(n).id]), *map(float, m.joint(n).range)) for n in ("macro_x", "macro_y", "macro_z")]
         self._kernel = None
         self.n_compiled = 0  # periods run by the compiled kernel
         self.kernel_stops: dict[str, int] = {}  # why the kernel handed periods back to Python, how often
@@ -259,11 +267,8 @@ class AdmittanceLoop:
     # --- helpers --------------------------------------------------------------------------
     def _set_joints(self, tip, u, init=False):
         if u != self._last_u:  # the wrist angles change only when the needle direction does
-            yaw, pitch = wrist_angles(u)
-            # unwrap the yaw next to the last command (atan2 jumps at +-pi; the joint does not)
-            last = self._last_yaw
-            yaw = last + (yaw - last + math.pi) % (2 * math.pi) - math.pi
-            self._last_yaw, self._last_pitch, self._last_u = yaw, pitch, u
+            self._last_yaw, self._last_pitch = wrist_command(u, self._last_yaw)
+            self._last_u = u
         yaw, pitch = self._last_yaw, self._last_pitch
         L = NEEDLE_LENGTH_M
         ctrl = self._ctrl
@@ -279,7 +284,7 @@ class AdmittanceLoop:
         return self.physics.data.time
 
     def _current(self) -> NeedleSite:
-        return self.needles[min(self.needle_i, len(self.needles) - 1)]
+        return self._site
 
     @property
     def needle_i(self) -> int:
@@ -453,15 +458,10 @@ class AdmittanceLoop:
         elif t - self.last_sensor_t > self.mon.dropout_timeout_s and state not in ("exception", "done", "aborted"):
             self.send("sensor_dropout", f"no F/T sample for {1e3 * (t - self.last_sensor_t):.0f} ms")
         # admittance: F_ext is the force the environment applies to the tool, as sensed
-        kv = self.kv_to if (self.kv_ramp <= 0 or t >= self.kv_t0 + self.kv_ramp) else self._kv_now()
+        kv = self._kv_now()
         frozen = state in _HALTED or dropped
         f_model = (0.0, 0.0, 0.0) if dropped else self.f_sensor
-        adm = self.adm
-        if self.tank_params.enabled:  # admittance_step's three-axis case, called directly
-            lam, dmp, kc, h, hh = self._adm_consts
-            self.adm, self.tank, info = step3(adm.e_m, adm.v_m_per_s, f_model, (kv, kv, kv), lam, dmp, kc, h, hh, self.tank, self.tank_params)
-        else:
-            self.adm, self.tank, info = admittance_step(adm, self.tank, self.params, self.tank_params, f_model, (kv, kv, kv), dt)
+        self.adm, self.tank, info = admittance_step(self.adm, self.tank, self.params, self.tank_params, f_model, (kv, kv, kv), dt)
         self.supplied_j += info.supplied_j
         e = self.adm.e_m
         xd = x_d.tolist()
@@ -600,13 +600,8 @@ class AdmittanceLoop:
         """What the thesis's robot visualizer overlays: the macro unit near the end of its travel
         (out of workspace), the tool near an obstacle (collision risk), or valid. ``macro_q``:
         the macro joints' positions of the sample (None: now)."""
-        macro = self.__dict__.get("_macro_joints")
-        if macro is None:  # (qpos address, lower, upper) per macro joint, looked up once
-            m = self._model
-            macro = self._macro_joints = [(int(m.jnt_qposadr[m.joint(n).id]), *map(float, m.joint(n).range))
-                                          for n in ("macro_x", "macro_y", "macro_z")]
         qpos = self._data.qpos
-        for i, (adr, lo, hi) in enumerate(macro):
+        for i, (adr, lo, hi) in enumerate(self._macro_joints):
             q = float(qpos[adr]) if macro_q is None else macro_q[i]
             if q < lo + WORKSPACE_MARGIN_M or q > hi - WORKSPACE_MARGIN_M:
                 return "out_of_workspace"
@@ -650,7 +645,7 @@ class AdmittanceLoop:
             if kr is None:
                 self.compiled = False
                 return 0
-            kern = self._kernel = _KernelArgs(kr.quiet_steps, self)
+            kern = self._kernel = _KernelArgs(self)
         n = kern.run(self, n_max, state)
         self.n_compiled += n
         reason = kern.stop_reason()
@@ -684,10 +679,10 @@ class _KernelArgs:
     REC_ROWS = int(round(FLUSH_EVERY_S / (LOG_EVERY * CONTROL_DT_S)))
     PUNCT_ROWS = 16
 
-    def __init__(self, fn, loop: AdmittanceLoop):
+    def __init__(self, loop: AdmittanceLoop):
         from execute import kernel as kr
 
-        self.fn, self.kr = fn, kr
+        self.kr = kr
         d, m = loop._data, loop._model
         self.ist = np.zeros(kr.N_INT, np.int64)
         self.fst = np.zeros(kr.N_FLOAT)
@@ -699,17 +694,18 @@ class _KernelArgs:
         needle = d.body("needle")
         self.views = (d.ctrl, loop._tip_xpos, needle.xipos, needle.xfrc_applied, loop._ft_xpos, d.qpos)
         self._layers = {}
-        lam, dmp, kc, h, hh = loop._adm_consts
+        pa, h = loop.params, loop.dt
         c, K = self.c, kr
         c[K.C_DT], c[K.C_PHYS_DT], c[K.C_SUBSTEPS] = h, m.opt.timestep, loop._substeps
-        c[K.C_LAM0:K.C_LAM2 + 1], c[K.C_D0:K.C_D2 + 1], c[K.C_KC0:K.C_KC2 + 1] = lam, dmp, kc
-        c[K.C_HH], c[K.C_UPPER], c[K.C_EPS] = hh, loop.tank_params.upper_j, loop.tank_params.epsilon_j
+        c[K.C_LAM0:K.C_LAM2 + 1], c[K.C_D0:K.C_D2 + 1] = pa.inertia_kg, pa.damping_n_s_per_m
+        c[K.C_KC0:K.C_KC2 + 1] = pa.stiffness_c_n_per_m
+        c[K.C_HH], c[K.C_UPPER], c[K.C_EPS] = 0.5 * h * h, loop.tank_params.upper_j, loop.tank_params.epsilon_j
         c[K.C_NEEDLE_L], c[K.C_ZONE2], c[K.C_FORCE_LIMIT] = NEEDLE_LENGTH_M, TISSUE_ZONE_M**2, loop.mon.force_limit_n
         sc = loop.scenario
         c[K.C_SPIKE_N], c[K.C_SPIKE_AT], c[K.C_SPIKE_S] = sc.force_spike_n, sc.force_spike_at_depth_m, sc.force_spike_s
         c[K.C_LOG_EVERY] = LOG_EVERY
         c[K.C_PROX_EVERY] = loop.mon.proximity_every if loop.distance_fn is not None else 0
-        c[K.C_QADR0:K.C_QADR2 + 1] = [m.jnt_qposadr[m.joint(n).id] for n in ("macro_x", "macro_y", "macro_z")]
+        c[K.C_QADR0:K.C_QADR2 + 1] = [adr for adr, _lo, _hi in loop._macro_joints]
 
     @staticmethod
     def layer_table(stack: tis.TissueStack) -> np.ndarray:
@@ -737,7 +733,7 @@ class _KernelArgs:
             n = len(dirs)
             i0 = min(loop.ti, n - 1)
             yaw, pitch = np.zeros(n), np.zeros(n)
-            last_u, last_yaw, last_pitch = loop._last_u, loop._last_yaw, loop._last_pitch
+            last_u, last_yaw = loop._last_u, loop._last_yaw
             changed = np.zeros(n, bool)
             changed[i0 + 1:] = np.any(dirs[i0 + 1:] != dirs[i0:-1], axis=1)
             changed[i0] = tuple(dirs[i0].tolist()) != last_u
@@ -745,10 +741,8 @@ class _KernelArgs:
             # the angles at each changed row, in order (as _set_joints computes them)
             at_change = np.zeros((len(idx), 2))
             for j, i in enumerate(idx.tolist()):
-                y, pt = wrist_angles(tuple(dirs[i].tolist()))
-                y = last_yaw + (y - last_yaw + math.pi) % (2 * math.pi) - math.pi
-                last_yaw, last_pitch = y, pt
-                at_change[j] = y, pt
+                last_yaw, last_pitch = wrist_command(tuple(dirs[i].tolist()), last_yaw)
+                at_change[j] = last_yaw, last_pitch
             # every row holds the angles of the last change at or before it
             last = np.searchsorted(idx, np.arange(i0, n), side="right") - 1
             has = last >= 0
@@ -774,13 +768,15 @@ class _KernelArgs:
             loop._data.time, *adm.e_m, *adm.v_m_per_s, *tank, loop.supplied_j, *loop.f_sensor, *loop.f_tissue,
             loop.last_sensor_t, loop._prev_depth if has_prev else 0.0, float(has_prev), ts.max_depth_m, loop.spike_until,
             loop.phase_err.get(state, 0.0), loop.tank_min)
-        c[K.C_KV_FROM:K.C_EN2 + 1] = (
-            loop.kv_from, loop.kv_to, loop.kv_t0, loop.kv_ramp, NEEDLE_MASS_KG * G if loop.weight_on else 0.0,
-            c[K.C_NEEDLE_L], c[K.C_ZONE2], float(loop.mounted), float(state == "penetrate"), c[K.C_FORCE_LIMIT],
-            c[K.C_SPIKE_N], c[K.C_SPIKE_AT], c[K.C_SPIKE_S], loop.pending[0][0] if loop.pending else math.inf,
-            c[K.C_LOG_EVERY], c[K.C_PROX_EVERY], float(loop.moving), n_traj, *site.entry_true_m.tolist())
+        # what changes between calls (the rest was set once)
+        c[K.C_KV_FROM:K.C_KV_RAMP + 1] = loop.kv_from, loop.kv_to, loop.kv_t0, loop.kv_ramp
+        c[K.C_WEIGHT] = NEEDLE_MASS_KG * G if loop.weight_on else 0.0
+        c[K.C_MOUNTED], c[K.C_PENETRATE] = float(loop.mounted), float(state == "penetrate")
+        c[K.C_PENDING_T] = loop.pending[0][0] if loop.pending else math.inf
+        c[K.C_MOVING], c[K.C_N_TRAJ] = float(loop.moving), n_traj
+        c[K.C_EN0:K.C_EN2 + 1] = site.entry_true_m
         ctrl, tip_xpos, needle_xipos, xfrc, ft_xpos, qpos = self.views
-        n = self.fn(self.addr[0], self.addr[1], n_max, ist, fst, c, pos, dirs, yaw, pitch, self.noise,
+        n = self.kr.quiet_steps(self.addr[0], self.addr[1], n_max, ist, fst, c, pos, dirs, yaw, pitch, self.noise,
                     self.layers(site.stack), self.punct, self.rec, ctrl, tip_xpos, needle_xipos, xfrc, ft_xpos, qpos)
         if n == 0:
             return 0
@@ -896,7 +892,7 @@ def run_impedance(
     left to right in both (``_matvec``)."""
     import mujoco
 
-    from execute.impedance import ImpedanceMemory, impedance_wrench, wrench3
+    from execute.impedance import ImpedanceMemory, impedance_wrench
 
     m, d = physics.model, physics.data
     dt = CONTROL_DT_S
@@ -925,13 +921,8 @@ def run_impedance(
     qvel, qfrc_bias, ctrl = d.qvel, d.qfrc_bias, d.ctrl
     apply_tip_force = physics.force_at_site_fn("needle", "tip")
     jac_site, solve_m = mujoco.mj_jacSite, mujoco.mj_solveM
-    kc_tuple = params.stiffness_c_n_per_m
-    if len(kc_tuple) == 3:
-        wrench_fn, consts = wrench3, (params.damping_n_s_per_m, kc_tuple)
-    else:
-        wrench_fn, consts = None, None
     kern = None
-    kr = kernel_module() if compiled and len(kc_tuple) == 3 and tank_params.enabled else None
+    kr = kernel_module() if compiled and len(params.stiffness_c_n_per_m) == 3 and tank_params.enabled else None
     if kr is not None:
         kern = kr.ImpedanceKernel(physics, traj, kv_of_step, accel_any, noise, stack, entry_m, axis, params, tank_params,
                                   ks, ds, joint_damping)
@@ -964,10 +955,7 @@ def run_impedance(
         if accel_any[k]:
             solve_m(m, d, minv_j, jp)  # rows: (M^-1 J^T)^T
             lam = np.linalg.inv(jp @ minv_j.T)  # Lambda(x) (2.12), translational block
-        if wrench_fn is not None:  # impedance_wrench's three-axis case, called directly
-            f_c, tank, mem, info = wrench_fn(e, de, acc[k], lam, tank, mem, consts[0], consts[1], tank_params, (kv, kv, kv), dt)
-        else:
-            f_c, tank, mem, info = impedance_wrench(e, de, acc[k], lam, tank, mem, params, tank_params, (kv, kv, kv), dt)
+        f_c, tank, mem, info = impedance_wrench(e, de, acc[k], lam, tank, mem, params, tank_params, (kv, kv, kv), dt)
         run.supplied_j += dt * (f_tissue[0] * de[0] + f_tissue[1] * de[1] + f_tissue[2] * de[2])  # port (F_ext, e')
         # row-major 3x3: the tool z axis is column 2
         cx, cy, cz = float(tip_xmat[2]), float(tip_xmat[5]), float(tip_xmat[8])
